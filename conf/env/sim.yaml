@@ -1,0 +1,2 @@
+# The nominal simulated world.
+name: sim

@@ -1,0 +1,21 @@
+# Default profile: the paper's method scaled to a 2-core laptop (see README "Profiles").
+# Numbers here are chosen by measurement (python -m ssr.bench world|spotq); reasons inline.
+name: cpu
+world:
+  heightmap_px: 64      # 7 mm pixels: a 5 cm block is 7 px; the all-rotation forward stays ~tens of ms
+  n_rotations: 8        # 45 deg steps; cubes are 90-deg symmetric, so 0/90 and 45/135 cover every face
+spotq:
+  trunk: small
+  trunk_width: 32
+  train_actions: 10000
+  explore_decay: 0.9992 # epsilon reaches its 0.01 floor near 5k actions (paper: 0.9996 over 20k)
+  optimizer: adam       # SGD at 1e-4 does not move a small net in 10k actions (see README)
+  lr: 1.0e-4
+eval:
+  trials: 50
+transporter:
+  n_pick_rotations: 8
+  n_place_rotations: 8
+  crop_px: 16           # 11 cm crop at 7 mm/px, about two block widths
+  width_mult: 0.25
+  train_steps: 2000

@@ -1,0 +1,3 @@
+name: stack
+ideal_actions: 6
+place_dilation_m: 0.0   # SPOT-Q place mask: object pixels dilated 3x3 (original: 0.00 for stack)

@@ -1,0 +1,3 @@
+name: vertical_square
+ideal_actions: 6
+place_dilation_m: 0.05

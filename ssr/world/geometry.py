@@ -68,3 +68,18 @@ def unflat_index(index: int, px: int) -> tuple[int, int, int]:
     rot, rem = divmod(int(index), px * px)
     row, col = divmod(rem, px)
     return rot, row, col
+
+
+def face_yaw(quat) -> float:
+    """Yaw (rad, in [0, pi/2)) of a cube's side faces, from its [qx, qy, qz, qw] orientation.
+
+    Takes whichever local axis is most horizontal-and-level (the two not pointing up) and
+    returns its heading modulo 90 degrees, so it is meaningful whichever face the cube rests on."""
+    x, y, z, w = np.asarray(quat, dtype=float) / np.linalg.norm(quat)
+    rot = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+    side = np.argsort(np.abs(rot[2]))[0]  # the local axis with the smallest world-z component
+    return float(np.arctan2(rot[1, side], rot[0, side]) % (np.pi / 2))

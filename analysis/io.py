@@ -1,0 +1,336 @@
+"""Load and validate per-trial rows (DESIGN.md "Contracts": the per-trial record).
+
+Sources: a sweep's ``RUNS_DIR`` (its ``index.jsonl`` when fresh, else the ``trial_*.mcap``
+records through ``ssr.record.read_trial_summary``) and external CSV/parquet tables with the
+same columns (e.g. a real robot's log). Problems are never silent: bad columns or values raise
+:class:`TrialDataError` naming them; skipped files are counted in one :class:`AnalysisWarning`.
+
+``had_reversal`` may be missing (column or value): it is derived from ``progress_seq``. When
+both are present and disagree, ``progress_seq`` (the evidence) wins and a warning counts the
+rows, because the metric definition is "any drop of progress from one action to the next".
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+import sys
+import warnings
+from pathlib import Path
+from typing import Iterable, Optional, Sequence
+
+import numpy as np
+import pandas as pd
+
+from analysis.metrics import MAX_PROGRESS, detect_reversal, parse_progress_seq
+
+COLUMNS = ("method", "fold", "task", "env", "trial", "seed", "success", "n_actions",
+           "ideal_actions", "max_progress", "progress_seq", "had_reversal", "train_steps",
+           "annotated_actions")
+OPTIONAL_COLUMNS = ("had_reversal",)
+KEY = ("method", "fold", "task", "env", "trial")
+_TRUE, _FALSE = {"true", "1", "yes", "t", "y"}, {"false", "0", "no", "f", "n"}
+
+
+class TrialDataError(ValueError):
+    """Per-trial rows that cannot be used (missing columns, bad values, duplicates)."""
+
+
+class AnalysisWarning(UserWarning):
+    """Something was skipped or corrected while loading trials."""
+
+
+def warn(message: str) -> None:
+    """Emit ``message`` as an AnalysisWarning and on stderr (never silently)."""
+    warnings.warn(message, AnalysisWarning, stacklevel=2)
+    print(f"warning: {message}", file=sys.stderr)
+
+
+# --- validation ------------------------------------------------------------------------------
+def _fail(source: str, col: str, bad: pd.Series, expected: str) -> None:
+    shown = ", ".join(f"row {i}: {v!r}" for i, v in list(bad.items())[:5])
+    more = f" (and {len(bad) - 5} more)" if len(bad) > 5 else ""
+    raise TrialDataError(f"{source}: column {col!r} has {len(bad)} bad value(s): {shown}{more}; "
+                         f"expected {expected}")
+
+
+def _missing(v: object) -> bool:
+    return v is None or (isinstance(v, float) and math.isnan(v)) or v is pd.NA
+
+
+def _as_bool(s: pd.Series, col: str, source: str, allow_missing: bool = False) -> pd.Series:
+    def conv(v: object) -> object:
+        if _missing(v):
+            return None
+        if isinstance(v, (bool, np.bool_)):
+            return bool(v)
+        if isinstance(v, (int, float, np.integer, np.floating)) and v in (0, 1):
+            return bool(v)
+        if isinstance(v, str) and v.strip().lower() in _TRUE | _FALSE:
+            return v.strip().lower() in _TRUE
+        return "bad"
+    out = s.map(conv).astype(object)
+    bad = out.map(lambda v: v == "bad" or (v is None and not allow_missing))
+    if bad.any():
+        _fail(source, col, s[bad], "booleans (true/false or 1/0)")
+    return out
+
+
+def _as_int(s: pd.Series, col: str, source: str, lo: Optional[int] = None,
+            hi: Optional[int] = None) -> pd.Series:
+    num = pd.to_numeric(s, errors="coerce")
+    if pd.api.types.is_integer_dtype(num) and not pd.api.types.is_bool_dtype(num):
+        ok = pd.Series(True, index=s.index)  # exact: large seeds must not pass through float
+    else:
+        num = num.astype(float)
+        ok = num.notna() & (num == np.floor(num))
+    if lo is not None:
+        ok &= num >= lo
+    if hi is not None:
+        ok &= num <= hi
+    if not ok.all():
+        rng = f" in {lo}..{hi}" if hi is not None else (f" >= {lo}" if lo is not None else "")
+        _fail(source, col, s[~ok], f"integers{rng}")
+    return num.astype(np.int64)
+
+
+def _as_str(s: pd.Series, col: str, source: str) -> pd.Series:
+    bad = s.map(lambda v: _missing(v) or str(v).strip() == "")
+    if bad.any():
+        _fail(source, col, s[bad], "non-empty text")
+    return s.map(lambda v: str(int(v)) if isinstance(v, float) and v.is_integer() else str(v)
+                 ).astype(str)
+
+
+def _as_seq(s: pd.Series, source: str) -> pd.Series:
+    def conv(v: object) -> object:
+        try:
+            return parse_progress_seq(v)
+        except ValueError as e:
+            return e
+    out = s.map(conv).astype(object)
+    bad = out.map(lambda v: isinstance(v, ValueError) or any(not 1 <= p <= MAX_PROGRESS for p in v))
+    if bad.any():
+        _fail(source, "progress_seq", s[bad], f"progress values 1..{MAX_PROGRESS} per action, "
+              "as a list or a space-separated string")
+    return out
+
+
+def validate_trials(df: pd.DataFrame, source: str = "trials") -> pd.DataFrame:
+    """Check and normalise per-trial rows; returns a new frame (extra columns are kept).
+
+    Raises TrialDataError naming missing columns, bad values, rows whose progress_seq length
+    differs from n_actions or exceeds max_progress, successes without max_progress 4, and
+    duplicate trials (same method, fold, task, env, trial).
+    """
+    if not isinstance(df, pd.DataFrame):
+        raise TrialDataError(f"{source}: expected a pandas DataFrame, got {type(df).__name__}")
+    missing = [c for c in COLUMNS if c not in df.columns and c not in OPTIONAL_COLUMNS]
+    if missing:
+        raise TrialDataError(f"{source}: missing column(s) {missing}; a per-trial row needs "
+                             f"{', '.join(COLUMNS)} (had_reversal optional)")
+    if df.empty:
+        raise TrialDataError(f"{source}: no trial rows")
+    out = df.reset_index(drop=True).copy()
+    for c in ("method", "fold", "task", "env"):
+        out[c] = _as_str(out[c], c, source)
+    out["trial"] = _as_int(out["trial"], "trial", source, lo=0)
+    out["seed"] = _as_int(out["seed"], "seed", source)
+    out["n_actions"] = _as_int(out["n_actions"], "n_actions", source, lo=0)
+    out["ideal_actions"] = _as_int(out["ideal_actions"], "ideal_actions", source, lo=1)
+    out["max_progress"] = _as_int(out["max_progress"], "max_progress", source, 1, MAX_PROGRESS)
+    out["train_steps"] = _as_int(out["train_steps"], "train_steps", source, lo=0)
+    out["annotated_actions"] = _as_int(out["annotated_actions"], "annotated_actions", source, lo=0)
+    out["success"] = _as_bool(out["success"], "success", source).astype(bool)
+    out["progress_seq"] = _as_seq(out["progress_seq"], source)
+
+    lengths = out["progress_seq"].map(len)
+    if (lengths != out["n_actions"]).any():
+        bad = lengths != out["n_actions"]
+        shown = out.loc[bad].apply(lambda r: f"{list(r['progress_seq'])} with n_actions="
+                                   f"{r['n_actions']}", axis=1)
+        _fail(source, "progress_seq", shown, "one progress value per action (length == n_actions)")
+    seq_max = out["progress_seq"].map(lambda v: max(v, default=1))
+    if (seq_max > out["max_progress"]).any():
+        _fail(source, "max_progress", out.loc[seq_max > out["max_progress"], "max_progress"],
+              "max_progress >= every value in progress_seq")
+    if (out["success"] & (out["max_progress"] < MAX_PROGRESS)).any():
+        _fail(source, "max_progress", out.loc[out["success"] & (out["max_progress"] < 4),
+                                              "max_progress"], "4 on every successful trial")
+    _fix_reversals(out, source)
+    dup = out.duplicated(list(KEY), keep=False)
+    if dup.any():
+        keys = out.loc[dup, list(KEY)].drop_duplicates().head(5).to_dict("records")
+        raise TrialDataError(f"{source}: {int(dup.sum())} rows share a trial key {KEY}, e.g. "
+                             f"{keys}; pass each sweep's results only once")
+    return out
+
+
+def _fix_reversals(out: pd.DataFrame, source: str) -> None:
+    derived = out["progress_seq"].map(detect_reversal).astype(bool)
+    if "had_reversal" not in out.columns:
+        out["had_reversal"] = derived
+        return
+    given = _as_bool(out["had_reversal"], "had_reversal", source, allow_missing=True)
+    disagree = given.map(lambda v: v is not None) & (given != derived)
+    if disagree.any():
+        eg = out.loc[disagree, list(KEY)].head(3).to_dict("records")
+        warn(f"{source}: had_reversal disagrees with progress_seq in {int(disagree.sum())} "
+             f"row(s) (e.g. {eg}); using the value recomputed from progress_seq")
+    out["had_reversal"] = derived
+
+
+# --- external tables -------------------------------------------------------------------------
+def read_trials_file(path: Path | str) -> pd.DataFrame:
+    """Read and validate a CSV or parquet table of per-trial rows."""
+    p = Path(path)
+    if not p.is_file():
+        raise TrialDataError(f"--trials {p}: no such file")
+    suffix = p.suffix.lower()
+    if suffix == ".csv":
+        df = pd.read_csv(p, dtype={"progress_seq": str})
+    elif suffix in (".parquet", ".pq"):
+        df = pd.read_parquet(p)
+    else:
+        raise TrialDataError(f"--trials {p}: unsupported format {suffix!r}; use .csv or .parquet")
+    df["source"] = str(p)
+    return validate_trials(df, source=str(p))
+
+
+# --- sweep directories -----------------------------------------------------------------------
+_TRIAL_RE = re.compile(r"trial_(\d+)\.mcap$")
+
+
+def _read_index(path: Path) -> tuple[list[dict], int]:
+    rows, bad = [], 0
+    for line in path.read_text(encoding="utf-8").splitlines():
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            bad += 1
+            continue
+        if isinstance(row, dict):
+            rows.append(row)
+        else:
+            bad += 1
+    return rows, bad
+
+
+def _index_keys(root: Path, rows: list[dict]) -> tuple[set[str], dict[int, set[tuple[str, str]]]]:
+    """Paths (relative to root) of rows that have one, and trial -> {(method, fold)} otherwise."""
+    paths, by_trial = set(), {}
+    for r in rows:
+        if r.get("path") is not None:
+            p = Path(str(r["path"]))
+            if p.is_absolute() and p.resolve().is_relative_to(root.resolve()):
+                p = p.resolve().relative_to(root.resolve())
+            paths.add(p.as_posix())
+        elif str(r.get("trial")).isdigit():
+            pair = (str(r.get("method")), str(r.get("fold")))
+            by_trial.setdefault(int(r["trial"]), set()).add(pair)
+    return paths, by_trial
+
+
+def index_is_fresh(root: Path, rows: list[dict], trial_files: Sequence[Path]) -> bool:
+    """The index is stale when a trial file is missing from it or newer than it.
+
+    A file matches a row by the row's "path" (relative to root, or absolute); a row without one
+    matches by (method, fold, trial): the trial number in ``trial_<n>.mcap``, and the method
+    and fold each naming a directory on the file's relative path.
+    """
+    mtime = (root / "index.jsonl").stat().st_mtime
+    paths, by_trial = _index_keys(root, rows)
+    for f in trial_files:
+        rel = f.relative_to(root).as_posix()
+        if f.stat().st_mtime > mtime:
+            return False
+        if rel in paths:
+            continue
+        m, parts = _TRIAL_RE.search(rel), set(Path(rel).parts[:-1])
+        pairs = by_trial.get(int(m.group(1)), set()) if m else set()
+        if not any(meth in parts and fold in parts for meth, fold in pairs):
+            return False
+    return True
+
+
+def load_runs_dir(root: Path | str) -> list[dict]:
+    """Trial rows of one sweep directory (index.jsonl if fresh, else the MCAP records).
+
+    Corrupt or truncated records, ``*.mcap.tmp`` files and unreadable index lines are skipped
+    and counted in one warning.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        return []
+    files = sorted(p for p in root.rglob("trial_*.mcap") if p.is_file())
+    tmps = sorted(root.rglob("*.mcap.tmp"))
+    index = root / "index.jsonl"
+    rows, bad_lines, corrupt = [], 0, []
+    if index.is_file():
+        rows, bad_lines = _read_index(index)
+    if not index.is_file() or not index_is_fresh(root, rows, files):
+        if index.is_file():
+            print(f"note: {index} is stale (trial files missing from it or newer); "
+                  f"rebuilding from {len(files)} MCAP records", file=sys.stderr)
+        rows, corrupt = _read_records(root, files)
+    skipped = []
+    if corrupt:
+        eg = ", ".join(corrupt[:3])
+        skipped.append(f"{len(corrupt)} corrupt/truncated record(s) ({eg})")
+    if tmps:
+        skipped.append(f"{len(tmps)} incomplete *.mcap.tmp file(s)")
+    if bad_lines:
+        skipped.append(f"{bad_lines} unreadable line(s) in {index.name}")
+    if skipped:
+        warn(f"{root}: skipped " + "; ".join(skipped))
+    for r in rows:
+        r.setdefault("source", str(root))
+    return rows
+
+
+def _read_records(root: Path, files: Sequence[Path]) -> tuple[list[dict], list[str]]:
+    if not files:
+        return [], []
+    try:
+        from ssr.record import RecordError, read_trial_summary
+    except ImportError as e:
+        raise RuntimeError(f"{root} has {len(files)} trial records but ssr.record cannot be "
+                           f"imported to read them ({e})") from e
+    rows, corrupt = [], []
+    for f in files:
+        rel = f.relative_to(root).as_posix()
+        try:
+            row = dict(read_trial_summary(f))
+        except RecordError:
+            corrupt.append(rel)
+            continue
+        row.setdefault("path", rel)
+        rows.append(row)
+    return rows, corrupt
+
+
+def default_runs_dir(cwd: Path | str = ".") -> Path:
+    """runs/latest if it exists, else runs/ (relative to ``cwd``)."""
+    latest = Path(cwd) / "runs" / "latest"
+    return latest if latest.exists() else Path(cwd) / "runs"
+
+
+def load_trials(runs_dirs: Iterable[Path | str] = (),
+                trials_files: Iterable[Path | str] = ()) -> pd.DataFrame:
+    """All trial rows from sweep directories and external tables, validated together.
+
+    Returns an empty frame when nothing was found (the caller reports where it looked).
+    """
+    frames = []
+    for d in runs_dirs:
+        rows = load_runs_dir(d)
+        if rows:
+            frames.append(validate_trials(pd.DataFrame(rows), source=str(d)))
+    frames += [read_trials_file(f) for f in trials_files]
+    if not frames:
+        return pd.DataFrame(columns=list(COLUMNS))
+    if len(frames) == 1:
+        return frames[0]
+    return validate_trials(pd.concat(frames, ignore_index=True), source="all inputs")

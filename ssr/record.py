@@ -1,0 +1,631 @@
+"""One MCAP file per trial: the record of truth (DESIGN.md "Records").
+
+Layout of a trial file (all channels log on the same clock, see *Time* below):
+
+=========================  =========================================  ==========================
+topic                      schema (encoding)                          content
+=========================  =========================================  ==========================
+/live/color                foxglove.RawImage (protobuf)               rgb8 (px, px, 3) heightmap
+/live/depth                foxglove.RawImage (protobuf)               32FC1 (px, px) height, m
+/live/candidates           foxglove.ImageAnnotations (protobuf)       a point per pair at a_l,
+                                                                      plus decision "points"
+/pairs/<k>/demo_color      foxglove.RawImage (protobuf)               pair k's demo heightmap
+/pairs/<k>/rematch         foxglove.ImageAnnotations (protobuf)       a_d -> a_rematch line
+/decision                  ssr.Decision (jsonschema / json)           the whole decision dict
+/step                      ssr.Step (jsonschema / json)               the step record
+/summary                   ssr.Summary (jsonschema / json)            the per-trial row, LAST
+=========================  =========================================  ==========================
+
+All images use ``frame_id = ""`` so Rerun overlays the annotations on them; annotation pixel
+coordinates are ``x = col + 0.5, y = row + 0.5`` (the centre of pixel (row, col)).
+
+Metadata records: ``trial``, ``config`` (the resolved config as one JSON string under key
+``json``) and ``provenance``; every other value that is not a ``str`` is JSON-encoded and its key
+is listed in the record's ``_json_keys`` entry so that reading back is exact.
+
+*Time*: ``log_time`` is ``step * STEP_NS + slot`` nanoseconds (observation slot 0, decision slot
+1 ms, step record slot 2 ms; the summary at ``(last step + 1) * STEP_NS``), clamped to never go
+backwards, so ``log_time // STEP_NS`` is the step. ``publish_time`` is the wall clock
+(``time.time_ns()``) when the message was written.
+
+Reading: ``read_trial`` (everything, sequential, CRC-checked), ``read_trial_summary`` (the
+per-trial row through the summary section; a few ms per file), ``recover_trial`` (what a
+truncated file holds, chunk by chunk). CLI: ``python -m ssr.record {info,recover} FILE``.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import importlib.metadata
+import json
+import math
+import os
+import platform
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+import numpy as np
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+from foxglove_schemas_protobuf.Point2_pb2 import Point2
+from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from mcap.reader import make_reader
+from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.decoder import DecoderFactory
+from mcap_protobuf.schema import build_file_descriptor_set
+
+STEP_NS = 1_000_000_000
+_SLOT_NS = {"observation": 0, "decision": 1_000_000, "step": 2_000_000}
+MAGIC = b"\x89MCAP0\r\n"
+PROFILE = "ssr"
+ROW_FIELDS = ("method", "fold", "task", "env", "trial", "seed", "success", "n_actions", "ideal_actions",
+              "max_progress", "progress_seq", "had_reversal", "train_steps", "annotated_actions")
+PACKAGES = ("numpy", "torch", "pybullet", "mcap", "mcap-protobuf-support", "foxglove-schemas-protobuf",
+            "protobuf", "rerun-sdk")
+_REPO = Path(__file__).resolve().parent.parent
+
+# RGBA in 0..1 for the foxglove annotations.
+_NORMAL = Color(r=0.25, g=0.6, b=1.0, a=1.0)
+_CHOSEN = Color(r=1.0, g=0.8, b=0.0, a=1.0)
+_POINTS = Color(r=1.0, g=0.2, b=0.8, a=1.0)
+_THICK = {False: 2.0, True: 4.0}
+
+_INT_OR_NULL = {"type": ["integer", "null"]}
+_PX = {"type": ["array", "null"], "items": {"type": "integer"}, "minItems": 2, "maxItems": 2}
+JSON_SCHEMAS: dict[str, dict] = {
+    "/step": {
+        "title": "ssr.Step", "type": "object", "required": ["step"],
+        "properties": {"step": {"type": "integer", "minimum": 0}, "action": {"type": ["object", "null"]},
+                       "primitive": {"type": ["string", "null"]}, "progress_before": _INT_OR_NULL,
+                       "progress_after": _INT_OR_NULL, "reversal": {"type": ["boolean", "null"]},
+                       "timings": {"type": ["object", "null"]}},
+    },
+    "/decision": {
+        "title": "ssr.Decision", "type": "object", "required": ["step"],
+        "properties": {
+            "step": {"type": "integer", "minimum": 0}, "chosen": _INT_OR_NULL,
+            "pairs": {"type": "array", "items": {
+                "type": "object", "required": ["policy", "demo", "a_d_px", "a_l_px"],
+                "properties": {"policy": {"type": "string"}, "demo": {"type": "integer"}, "a_d_px": _PX,
+                               "a_l_px": _PX, "a_rematch_px": _PX, "l2cd": {"type": ["number", "null"]},
+                               "ccd": {"type": ["number", "null"]}, "demo_color_topic": {"type": "string"}}}},
+            "points": {"type": "array", "items": {
+                "type": "object", "required": ["px"],
+                "properties": {"px": _PX, "label": {"type": ["string", "null"]},
+                               "score": {"type": ["number", "null"]}}}},
+        },
+    },
+    "/summary": {
+        "title": "ssr.Summary", "type": "object", "required": list(ROW_FIELDS),
+        "properties": {"success": {"type": "boolean"}, "n_actions": {"type": "integer"},
+                       "max_progress": {"type": "integer"}, "progress_seq": {"type": "array"},
+                       "had_reversal": {"type": "boolean"}, "end_reason": {"type": ["string", "null"]}},
+    },
+}
+
+
+class RecordError(RuntimeError):
+    """A trial record is truncated, corrupt, or lacks what was asked for."""
+
+
+# --------------------------------------------------------------------------------------- JSON
+
+
+def to_jsonable(obj: Any, where: str = "$") -> Any:
+    """Plain JSON value for ``obj``: numpy arrays -> lists, numpy scalars -> Python, NaN/inf -> None,
+    tuples -> lists, objects with ``to_dict()`` and dataclasses -> dicts, paths -> str.
+
+    Raises TypeError naming the JSON path (``where``) of a value that cannot be recorded."""
+    if obj is None or isinstance(obj, (bool, str)):
+        return obj
+    if isinstance(obj, (int, np.integer)) and not isinstance(obj, np.bool_):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist(), where)
+    if isinstance(obj, Mapping):
+        out = {}
+        for k, v in obj.items():
+            if not isinstance(k, (str, int, np.integer)):
+                raise TypeError(f"{where}: dict key {k!r} ({type(k).__name__}) is not a str or int")
+            out[str(k)] = to_jsonable(v, f"{where}.{k}")
+        return out
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v, f"{where}[{i}]") for i, v in enumerate(obj)]
+    if hasattr(obj, "to_dict"):
+        return to_jsonable(obj.to_dict(), where)
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return to_jsonable(dataclasses.asdict(obj), where)
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    raise TypeError(f"{where}: cannot record a {type(obj).__name__} as JSON")
+
+
+def _dumps(obj: Any) -> bytes:
+    return json.dumps(to_jsonable(obj), allow_nan=False, separators=(",", ":")).encode()
+
+
+# --------------------------------------------------------------------------------- provenance
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+@lru_cache(maxsize=1)
+def _git_commit() -> str:
+    try:
+        run = lambda *a: subprocess.run(["git", *a], cwd=_REPO, capture_output=True, text=True, timeout=5).stdout.strip()
+        sha = run("rev-parse", "HEAD")
+        dirty = run("status", "--porcelain", "--untracked-files=no")
+        return (sha or "unknown") + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def provenance(checkpoints: Mapping[str, str | os.PathLike] | None = None) -> dict[str, Any]:
+    """The ``provenance`` metadata: git commit (``+dirty`` when the tree has changes), package
+    versions, python, hostname, platform, and ``checkpoints`` {name: sha256} of the given files."""
+    versions = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return {"git_commit": _git_commit(), "packages": versions, "python": platform.python_version(),
+            "hostname": socket.gethostname(), "platform": platform.platform(),
+            "checkpoints": {k: sha256_file(p) for k, p in (checkpoints or {}).items()}}
+
+
+def _encode_metadata(name: str, record: Any) -> dict[str, str]:
+    """One metadata record -> MCAP's dict[str, str] (see module docstring)."""
+    if name == "config":
+        text = record if isinstance(record, str) else json.dumps(to_jsonable(record, "config"), allow_nan=False)
+        json.loads(text)  # a config given as a string must already be JSON
+        return {"json": text}
+    if not isinstance(record, Mapping):
+        raise TypeError(f"metadata[{name!r}] must be a dict, got {type(record).__name__}")
+    out, encoded = {}, []
+    for k, v in record.items():
+        if not isinstance(k, str) or k == "_json_keys":
+            raise ValueError(f"metadata[{name!r}]: invalid key {k!r}")
+        if isinstance(v, str):
+            out[k] = v
+        else:
+            out[k] = json.dumps(to_jsonable(v, f"{name}.{k}"), allow_nan=False)
+            encoded.append(k)
+    if encoded:
+        out["_json_keys"] = json.dumps(encoded)
+    return out
+
+
+def _decode_metadata(name: str, data: Mapping[str, str]) -> dict:
+    if name == "config" and set(data) == {"json"}:
+        return json.loads(data["json"])
+    encoded = set(json.loads(data.get("_json_keys", "[]")))
+    return {k: json.loads(v) if k in encoded else v for k, v in data.items() if k != "_json_keys"}
+
+
+# ------------------------------------------------------------------------------------- writer
+
+
+def _raw_image(array: np.ndarray, encoding: str, t_ns: int) -> bytes:
+    h, w = array.shape[:2]
+    msg = RawImage(frame_id="", width=w, height=h, encoding=encoding, step=array.nbytes // h,
+                   data=np.ascontiguousarray(array).tobytes())
+    msg.timestamp.FromNanoseconds(t_ns)
+    return msg.SerializeToString()
+
+
+def _pt(px: Any, where: str) -> Point2:
+    """[row, col] -> the pixel centre as a foxglove Point2 (x = col + 0.5, y = row + 0.5)."""
+    if px is None or len(px) != 2:
+        raise ValueError(f"{where}: expected [row, col], got {px!r}")
+    return Point2(x=float(px[1]) + 0.5, y=float(px[0]) + 0.5)
+
+
+def pair_label(pair: Mapping) -> str:
+    """Short label for a policy-demo pair, e.g. ``row/demo1 CCD 0.031 m``."""
+    ccd = pair.get("ccd")
+    ccd_txt = "n/a" if ccd is None or not math.isfinite(ccd) else f"{ccd:.3f} m"
+    return f"{pair['policy']}/demo{int(pair['demo'])} CCD {ccd_txt}"
+
+
+class TrialWriter:
+    """Context manager writing one trial to ``<path>.tmp``, renamed to ``path`` on a clean exit.
+
+    ``metadata``: {"trial": {...}, "config": dict or JSON str, "provenance": {...}, ...}; a missing
+    ``provenance`` is filled in with :func:`provenance()`, a given one is merged over it.
+    The MCAP writer is always finished (readable) in ``finally``. On an exception in the block
+    the ``.tmp`` stays and the exception propagates; a clean exit without :meth:`log_summary`
+    also keeps the ``.tmp`` and raises RecordError.
+
+    chunk_size: bytes per MCAP chunk (a crash loses at most the open chunk); compression:
+    "zstd" (default), "lz4" or "none".
+    """
+
+    def __init__(self, path: str | os.PathLike, metadata: Mapping[str, Any], *, chunk_size: int = 1 << 20,
+                 compression: str = "zstd"):
+        if "trial" not in metadata:
+            raise ValueError("metadata needs a 'trial' record (method, fold, task, env, trial, seed ...)")
+        self.path = Path(path)
+        self.tmp_path = self.path.with_name(self.path.name + ".tmp")
+        self._metadata = dict(metadata)
+        self._metadata["provenance"] = {**provenance(), **dict(metadata.get("provenance", {}))}
+        self._encoded = {k: _encode_metadata(k, v) for k, v in self._metadata.items()}  # fail before opening
+        self._chunk_size = chunk_size
+        self._compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                             "none": CompressionType.NONE}[compression]
+        self._file = None
+        self._writer: Writer | None = None
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._last_t = 0
+        self._last_step = -1
+        self._summary_written = False
+
+    # -- context manager
+    def __enter__(self) -> "TrialWriter":
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.tmp_path, "wb")
+        self._writer = Writer(self._file, chunk_size=self._chunk_size, compression=self._compression,
+                              enable_data_crcs=True)
+        self._writer.start(profile=PROFILE, library="ssr.record")
+        for name, data in self._encoded.items():
+            self._writer.add_metadata(name, data)
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
+            self._writer = None
+        if exc_type is None:
+            if not self._summary_written:
+                raise RecordError(f"TrialWriter closed without log_summary(); the partial record stays at {self.tmp_path}")
+            os.replace(self.tmp_path, self.path)
+
+    # -- plumbing
+    def _channel(self, topic: str, cls: type | None) -> int:
+        """Channel id for ``topic``: JSON (schema from JSON_SCHEMAS) when ``cls`` is None, else the
+        protobuf class ``cls``."""
+        if topic in self._channels:
+            return self._channels[topic]
+        if cls is None:
+            schema = JSON_SCHEMAS[topic]
+            key, enc, data, msg_enc = schema["title"], "jsonschema", json.dumps(schema).encode(), "json"
+        else:
+            key, enc, msg_enc = cls.DESCRIPTOR.full_name, "protobuf", "protobuf"
+            data = build_file_descriptor_set(cls).SerializeToString()
+        if key not in self._schemas:
+            self._schemas[key] = self._writer.register_schema(name=key, encoding=enc, data=data)
+        self._channels[topic] = self._writer.register_channel(topic, msg_enc, self._schemas[key])
+        return self._channels[topic]
+
+    def _time(self, step: int, slot: str) -> int:
+        if self._writer is None:
+            raise RuntimeError("TrialWriter is not open: use it as `with TrialWriter(...) as w:`")
+        if self._summary_written:
+            raise RuntimeError("log_summary() was already called: the summary must be the last message")
+        if not isinstance(step, (int, np.integer)) or step < 0:
+            raise ValueError(f"step must be an int >= 0, got {step!r}")
+        if step < self._last_step:
+            raise ValueError(f"step {step} logged after step {self._last_step}: steps must not go backwards")
+        self._last_step = int(step)
+        self._last_t = max(self._last_t, int(step) * STEP_NS + _SLOT_NS[slot])
+        return self._last_t
+
+    def _add(self, topic: str, t_ns: int, data: bytes, cls: type | None = None) -> None:
+        self._writer.add_message(self._channel(topic, cls), log_time=t_ns, data=data, publish_time=time.time_ns())
+
+    # -- public API
+    def log_observation(self, step: int, color: np.ndarray, height: np.ndarray) -> None:
+        """color: (px, px, 3) uint8 RGB heightmap; height: (px, px) float heights in metres."""
+        color, height = np.asarray(color), np.asarray(height)
+        if color.ndim != 3 or color.shape[2] != 3 or color.dtype != np.uint8:
+            raise ValueError(f"color must be (px, px, 3) uint8, got {color.shape} {color.dtype}")
+        if height.shape != color.shape[:2]:
+            raise ValueError(f"height must be {color.shape[:2]} like color, got {height.shape}")
+        t = self._time(step, "observation")
+        self._add("/live/color", t, _raw_image(color, "rgb8", t), RawImage)
+        self._add("/live/depth", t, _raw_image(height.astype("<f4"), "32FC1", t), RawImage)
+
+    def log_decision(self, step: int, decision: Mapping[str, Any]) -> None:
+        """The decision dict as JSON on /decision; ``pairs`` and ``points`` also as images and
+        annotations (module docstring). ``demo_color`` arrays are replaced in the JSON by
+        ``demo_color_topic``."""
+        t = self._time(step, "decision")
+        if "step" in decision and decision["step"] != step:
+            raise ValueError(f"decision['step']={decision['step']} disagrees with step={step}")
+        record = dict(decision)
+        pairs = list(decision.get("pairs") or [])
+        chosen = decision.get("chosen")
+        if pairs and chosen is not None and not 0 <= int(chosen) < len(pairs):
+            raise ValueError(f"decision['chosen']={chosen} is not an index into {len(pairs)} pairs")
+        candidates = ImageAnnotations()
+        json_pairs = []
+        for k, pair in enumerate(pairs):
+            where, hot = f"decision.pairs[{k}]", chosen is not None and k == int(chosen)
+            missing = [key for key in ("policy", "demo", "demo_color", "a_d_px", "a_l_px") if key not in pair]
+            if missing:
+                raise ValueError(f"{where} lacks {', '.join(missing)}")
+            demo = np.asarray(pair["demo_color"])
+            if demo.ndim != 3 or demo.shape[2] != 3 or demo.dtype != np.uint8:
+                raise ValueError(f"{where}.demo_color must be (px, px, 3) uint8, got {demo.shape} {demo.dtype}")
+            topic = f"/pairs/{k}/demo_color"
+            self._add(topic, t, _raw_image(demo, "rgb8", t), RawImage)
+            rematch, a_d = ImageAnnotations(), _pt(pair["a_d_px"], f"{where}.a_d_px")
+            colour = _CHOSEN if hot else _NORMAL
+            if pair.get("a_rematch_px") is not None:
+                rematch.points.add(type=PointsAnnotation.LINE_LIST, thickness=_THICK[hot], outline_color=colour,
+                                   points=[a_d, _pt(pair["a_rematch_px"], f"{where}.a_rematch_px")])
+            rematch.points.add(type=PointsAnnotation.POINTS, thickness=2 * _THICK[hot], outline_color=colour,
+                               points=[a_d])
+            rematch.texts.add(position=a_d, text=pair_label(pair), font_size=8.0, text_color=colour)
+            self._add(f"/pairs/{k}/rematch", t, rematch.SerializeToString(), ImageAnnotations)
+            candidates.points.add(type=PointsAnnotation.POINTS, thickness=2 * _THICK[hot], outline_color=colour,
+                                  points=[_pt(pair["a_l_px"], f"{where}.a_l_px")])
+            json_pairs.append({**{k2: v for k2, v in pair.items() if k2 != "demo_color"}, "demo_color_topic": topic})
+        for i, point in enumerate(decision.get("points") or []):
+            p = _pt(point.get("px"), f"decision.points[{i}].px")
+            candidates.points.add(type=PointsAnnotation.POINTS, thickness=4.0, outline_color=_POINTS, points=[p])
+            if point.get("label"):
+                candidates.texts.add(position=p, text=str(point["label"]), font_size=8.0, text_color=_POINTS)
+        if pairs:
+            record["pairs"] = json_pairs
+        if len(candidates.points):
+            self._add("/live/candidates", t, candidates.SerializeToString(), ImageAnnotations)
+        self._add("/decision", t, _dumps({**record, "step": int(step)}))
+
+    def log_step(self, step: int, record: Mapping[str, Any]) -> None:
+        """The step record (action, primitive, progress before/after, grasp result, reversal,
+        timings ...) as JSON on /step, with ``step`` added."""
+        t = self._time(step, "step")
+        if "step" in record and record["step"] != step:
+            raise ValueError(f"record['step']={record['step']} disagrees with step={step}")
+        self._add("/step", t, _dumps({**record, "step": int(step)}))
+
+    def log_summary(self, summary: Mapping[str, Any]) -> None:
+        """The per-trial row (ROW_FIELDS required, plus end_reason etc.) as JSON on /summary, the
+        last message of the file."""
+        missing = [k for k in ROW_FIELDS if k not in summary]
+        if missing:
+            raise ValueError(f"summary lacks row fields: {', '.join(missing)}")
+        t = self._time(self._last_step + 1, "observation")
+        self._add("/summary", t, _dumps(summary))
+        self._summary_written = True
+
+
+# ------------------------------------------------------------------------------------- reader
+
+
+@dataclass
+class TrialRecord:
+    """Everything in one trial file.
+
+    metadata: {record name: decoded dict}; steps / decisions: JSON dicts in log order (each with
+    "step"); summary: the per-trial row or None; images: {topic: {step: array}} with
+    (px, px, 3) uint8 for rgb8 and (px, px) float32 metres for 32FC1 (empty when not asked for);
+    annotations: {topic: {step: foxglove ImageAnnotations}}; complete: the file was finished and
+    its last message is the summary; n_messages: messages read; error: why reading stopped early.
+    """
+
+    path: Path
+    metadata: dict[str, dict] = field(default_factory=dict)
+    steps: list[dict] = field(default_factory=list)
+    decisions: list[dict] = field(default_factory=list)
+    summary: dict | None = None
+    images: dict[str, dict[int, np.ndarray]] = field(default_factory=dict)
+    annotations: dict[str, dict[int, Any]] = field(default_factory=dict)
+    complete: bool = False
+    n_messages: int = 0
+    error: str | None = None
+
+
+def _decode_image(msg: Any) -> np.ndarray:
+    dtype, channels = {"rgb8": (np.uint8, 3), "32FC1": (np.dtype("<f4"), 1)}[msg.encoding]
+    row_bytes = msg.width * channels * np.dtype(dtype).itemsize
+    rows = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.step)[:, :row_bytes]
+    img = rows.copy().view(dtype).reshape(msg.height, msg.width, channels)
+    return img[..., 0].astype(np.float32) if channels == 1 else img
+
+
+def _bad(path: Path, what: str) -> RecordError:
+    return RecordError(f"{path}: MCAP file is truncated or corrupt ({what}); read_trial(path, recover=True) or "
+                       f"`python -m ssr.record recover {path}` gets what it holds")
+
+
+def _records(path: Path) -> Iterator[Any]:
+    """Every record of ``path`` in file order, CRC-checked; raises RecordError where it breaks."""
+    with open(path, "rb") as f:
+        it = StreamReader(f, validate_crcs=True).records
+        while True:
+            try:
+                record = next(it)
+            except StopIteration:
+                return
+            except Exception as e:  # corrupt data raises struct.error, EOFError, McapError, zstd errors ...
+                raise _bad(path, f"{type(e).__name__}: {e}") from e
+            yield record
+
+
+def read_trial(path: str | os.PathLike, recover: bool = False, images: bool = True) -> TrialRecord:
+    """Read a whole trial file. A truncated or corrupt file raises RecordError unless ``recover``,
+    which returns what the complete chunks hold (``complete=False``, ``error`` set).
+    ``images=False`` skips decoding the image and annotation channels."""
+    path = Path(path)
+    out = TrialRecord(path=path)
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    decoders: dict[int, Any] = {}
+    factory = DecoderFactory()
+    last_topic, finished = None, False
+    try:
+        for rec in _records(path):
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Metadata):
+                out.metadata[rec.name] = _decode_metadata(rec.name, rec.metadata)
+            elif isinstance(rec, Footer):
+                finished = True
+            elif isinstance(rec, Message):
+                ch = channels.get(rec.channel_id)
+                if ch is None:
+                    raise _bad(path, f"message on unknown channel {rec.channel_id}")
+                try:
+                    _take_message(out, ch, rec, schemas, decoders, factory, images)
+                except Exception as e:  # undecodable payload: bad JSON, protobuf, image encoding ...
+                    raise _bad(path, f"{ch.topic} at log_time {rec.log_time}: {type(e).__name__}: {e}") from e
+                out.n_messages += 1
+                last_topic = ch.topic
+    except RecordError as e:
+        if not recover:
+            raise
+        out.error = str(e)
+    out.complete = finished and out.error is None and last_topic == "/summary"
+    return out
+
+
+def _take_message(out: TrialRecord, ch: Channel, rec: Message, schemas: dict[int, Schema],
+                  decoders: dict[int, Any], factory: DecoderFactory, images: bool) -> None:
+    """Decode one message into ``out`` (JSON lists / summary, images, annotations)."""
+    step = rec.log_time // STEP_NS
+    if ch.message_encoding == "json":
+        value = json.loads(rec.data)
+        if ch.topic == "/step":
+            out.steps.append(value)
+        elif ch.topic == "/decision":
+            out.decisions.append(value)
+        elif ch.topic == "/summary":
+            out.summary = value
+        return
+    if not images or ch.message_encoding != "protobuf":
+        return
+    if rec.channel_id not in decoders:
+        decoder = factory.decoder_for("protobuf", schemas.get(ch.schema_id))
+        if decoder is None:
+            raise ValueError(f"no protobuf schema for channel {ch.topic}")
+        decoders[rec.channel_id] = decoder
+    msg = decoders[rec.channel_id](rec.data)
+    if msg.DESCRIPTOR.full_name == "foxglove.RawImage":
+        out.images.setdefault(ch.topic, {})[step] = _decode_image(msg)
+    else:
+        out.annotations.setdefault(ch.topic, {})[step] = msg
+
+
+def recover_trial(path: str | os.PathLike, images: bool = True) -> TrialRecord:
+    """What a (possibly truncated) trial file holds: every record in its complete chunks."""
+    return read_trial(path, recover=True, images=images)
+
+
+def read_trial_summary(path: str | os.PathLike) -> dict:
+    """The per-trial row (the /summary message) read through the summary section: it reads the
+    footer, the index and the last chunk only. Raises RecordError when the file is truncated,
+    corrupt, or has no summary (the trial did not finish)."""
+    path = Path(path)
+    with open(path, "rb") as f:
+        f.seek(0, os.SEEK_END)
+        if f.tell() < 2 * len(MAGIC):
+            raise _bad(path, f"{f.tell()} bytes")
+        f.seek(-len(MAGIC), os.SEEK_END)
+        if f.read(len(MAGIC)) != MAGIC:
+            raise _bad(path, "no closing magic")
+        f.seek(0)
+        try:
+            reader = make_reader(f, validate_crcs=True)
+            summary = reader.get_summary()
+            if summary is None or summary.statistics is None:
+                raise _bad(path, "no summary section")
+            if "/summary" not in {c.topic for c in summary.channels.values()}:
+                raise RecordError(f"{path}: no /summary message: the trial did not finish "
+                                  f"(`python -m ssr.record info {path}` shows what it holds)")
+            found = list(reader.iter_messages(topics=["/summary"]))
+            end = summary.statistics.message_end_time
+        except RecordError:
+            raise
+        except Exception as e:  # corrupt index or chunk: McapError, struct.error, zstd errors ...
+            raise _bad(path, f"{type(e).__name__}: {e}") from e
+    if len(found) != 1 or found[0][2].log_time != end:
+        raise _bad(path, f"{len(found)} /summary messages, expected one as the last message")
+    try:
+        return json.loads(found[0][2].data)
+    except ValueError as e:
+        raise _bad(path, f"undecodable /summary: {e}") from e
+
+
+def write_recovered(path: str | os.PathLike, out_path: str | os.PathLike) -> tuple[int, bool]:
+    """Copy every record in the complete chunks of ``path`` into a new, finished MCAP ``out_path``.
+
+    Returns (messages copied, whether the source was complete). The copy has no /summary when
+    the trial did not finish."""
+    ids_schema, ids_channel, n, complete = {0: 0}, {}, 0, False
+    with open(out_path, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD, enable_data_crcs=True)
+        w.start(profile=PROFILE, library="ssr.record recover")
+        try:
+            for rec in _records(Path(path)):
+                if isinstance(rec, Schema) and rec.id not in ids_schema:
+                    ids_schema[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+                elif isinstance(rec, Channel) and rec.id not in ids_channel:
+                    ids_channel[rec.id] = w.register_channel(rec.topic, rec.message_encoding,
+                                                             ids_schema[rec.schema_id], rec.metadata)
+                elif isinstance(rec, Message):
+                    w.add_message(ids_channel[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
+                    n += 1
+                elif isinstance(rec, Metadata):
+                    w.add_metadata(rec.name, rec.metadata)
+                elif isinstance(rec, Attachment):
+                    w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+                elif isinstance(rec, (DataEnd, Footer)):
+                    complete = True
+        except RecordError:
+            complete = False
+        finally:
+            w.finish()
+    return n, complete
+
+
+# ---------------------------------------------------------------------------------------- CLI
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m ssr.record", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("info", help="print metadata and summary").add_argument("file")
+    sub.add_parser("recover", help="write FILE.recovered.mcap from the complete chunks").add_argument("file")
+    args = p.parse_args(argv)
+    if args.cmd == "info":
+        rec = read_trial(args.file, recover=True, images=False)
+        status = "complete" if rec.complete else f"INCOMPLETE ({rec.error or 'no summary as last message'})"
+        print(f"{args.file}: {status}; {rec.n_messages} messages, {len(rec.steps)} steps, "
+              f"{len(rec.decisions)} decisions")
+        print(json.dumps({"metadata": rec.metadata, "summary": rec.summary}, indent=2))
+        return 0 if rec.complete else 3
+    out = args.file + ".recovered.mcap"
+    n, complete = write_recovered(args.file, out)
+    print(f"{out}: {n} messages recovered ({'source was complete' if complete else 'source was truncated'})")
+    return 0 if complete else (3 if n else 1)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""Scripted demonstrator (the oracle): solves each task from the true block poses.
+
+It plans a target layout once per trial (which block goes where, in what order), then each
+call grasps the first block not yet at its target, or places the held block at its target.
+A block that misses its target is simply grasped again; if the plan's anchor is disturbed the
+plan is rebuilt. It acts only through the world's grasp and place primitives, so physics can
+make it fail like any other policy.
+
+Variants (``variant=``): stack/row/unstack use "default"; vertical_square has "rows_first"
+(place the second table block, then the two upper blocks) and "stacks_first" (one stack, then
+the second table block, then its upper block). Block order, anchor and direction come from
+``seed``, so two demos of a task differ.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ssr.types import Action, Observation
+from ssr.world.geometry import face_yaw, in_workspace, nearest_rotation, world_to_pixel
+from ssr.world.scene import FINGER_HALF, MAX_OPENING
+
+GAP_M = 0.06            # centre-to-centre spacing of row neighbours (1 cm between faces)
+AT_TARGET_M = 0.015     # a block within this (xy and z) of its target is done
+CLEAR_SLOT_M = 0.075   # a slot closer than this to a block centre is obstructed
+FREE_SPOT_M = 0.10      # unstacked blocks go at least this far from every other block
+VARIANTS = {"stack": ("default",), "row": ("default",), "unstack": ("default",),
+            "vertical_square": ("rows_first", "stacks_first")}
+
+
+class Oracle:
+    """``act(obs) -> Action`` for ``world`` (a BlockWorld). Call ``reset(seed)`` each trial."""
+
+    def __init__(self, world, variant: str = "default", seed: int = 0):
+        if variant not in VARIANTS[world.task]:
+            raise ValueError(f"unknown variant {variant!r} for {world.task}; valid: {', '.join(VARIANTS[world.task])}")
+        self.world = world
+        self.variant = variant
+        self.reset(seed)
+
+    def reset(self, seed: int) -> None:
+        self.rng = np.random.default_rng([int(seed), 7])
+        self.plan: list[tuple[int, np.ndarray]] | None = None
+        self.anchor: tuple[int, np.ndarray] | None = None
+        self.rel_yaw = 0.0
+
+    # ------------------------------------------------------------------ planning
+    def _poses(self) -> np.ndarray:
+        return self.world.block_poses()
+
+    def _make_plan(self, poses: np.ndarray) -> None:
+        size = self.world.cfg.block_size_m
+        task, n = self.world.task, len(poses)
+        order = [int(i) for i in self.rng.permutation(n)]
+        if task == "unstack":
+            tower = sorted(range(n), key=lambda i: -poses[i, 2])[:-1]  # top first, bottom block stays
+            placed: list[np.ndarray] = []
+            self.plan = []
+            for i in tower:
+                spot = self._free_spot(poses, placed, exclude=set(tower))
+                placed.append(spot)
+                self.plan.append((i, np.array([spot[0], spot[1], size / 2])))
+            bottom = min(range(n), key=lambda i: poses[i, 2])
+            self.anchor = (bottom, poses[bottom, :3].copy())
+            return
+        n_slots = {"stack": 0, "row": 3, "vertical_square": 1}[task]
+        base, d, movers = self._layout(poses, order, n_slots)
+        a = poses[base, :3].copy()
+        self.anchor = (base, a)
+        if task == "stack":
+            self.plan = [(b, a + [0, 0, size * (k + 1)]) for k, b in enumerate(movers)]
+            return
+        if task == "row":
+            self.plan = [(b, a + np.r_[d * GAP_M * (k + 1), 0]) for k, b in enumerate(movers)]
+            return
+        b_table, up_a, up_b = movers
+        spot_b = a + np.r_[d * GAP_M, 0]
+        on_a, on_b = a + [0, 0, size], spot_b + [0, 0, size]
+        if self.variant == "rows_first":
+            self.plan = [(b_table, spot_b), (up_a, on_a), (up_b, on_b)]
+        else:
+            self.plan = [(up_a, on_a), (b_table, spot_b), (up_b, on_b)]
+
+    def _layout(self, poses, order, n_slots):
+        """Choose (anchor block, unit xy direction, movers in slot order) for ``n_slots`` table slots.
+
+        Prefers a layout whose slots are in view and clear of every other block; a block that
+        still obstructs a slot is assigned to that slot, so grasping it clears the way."""
+        if n_slots == 0:
+            return order[0], np.array([1.0, 0.0]), order[1:]
+        start = self.rng.uniform(0, 2 * np.pi)
+        best = None
+        for base in order:
+            for k in range(16):
+                ang = start + k * np.pi / 8
+                d = np.array([np.cos(ang), np.sin(ang)])
+                slots = [poses[base, :2] + d * GAP_M * (j + 1) for j in range(n_slots)]
+                if not all(in_workspace(sl[0], sl[1], 0.06) for sl in slots):
+                    continue
+                clear = min(np.linalg.norm(sl - poses[i, :2]) for sl in slots for i in order if i != base)
+                if best is None or clear > best[0] + 1e-9:
+                    best = (clear, base, d, slots)
+            if best is not None and best[0] > CLEAR_SLOT_M:
+                break
+        if best is None:
+            raise RuntimeError("no row layout fits in the workspace")
+        _, base, d, slots = best
+        movers = [i for i in order if i != base]
+        assigned = [None] * n_slots
+        for j, sl in enumerate(slots):
+            near = [i for i in movers if i not in assigned and np.linalg.norm(poses[i, :2] - sl) < CLEAR_SLOT_M]
+            if near:
+                assigned[j] = near[0]
+        rest = iter([i for i in movers if i not in assigned])
+        slot_movers = [a if a is not None else next(rest) for a in assigned]
+        return base, d, slot_movers + [i for i in movers if i not in slot_movers]
+
+    def _free_spot(self, poses, placed, exclude) -> np.ndarray:
+        centre_xy = [poses[i, :2] for i in range(len(poses)) if i not in exclude]
+        tower_xy = poses[list(exclude)[0], :2]
+        for _ in range(200):
+            xy = self.rng.uniform(-0.224 + 0.06, 0.224 - 0.06, size=2)
+            near = [tower_xy] + centre_xy + list(placed)
+            if min(np.linalg.norm(xy - q) for q in near) >= FREE_SPOT_M:
+                return xy
+        raise RuntimeError("no free spot for unstacking; the workspace is too crowded")
+
+    def _at(self, pose: np.ndarray, target: np.ndarray) -> bool:
+        return bool(np.linalg.norm(pose[:2] - target[:2]) < AT_TARGET_M and abs(pose[2] - target[2]) < AT_TARGET_M)
+
+    def _anchor_disturbed(self, poses) -> bool:
+        i, p = self.anchor
+        return not self._at(poses[i], p)
+
+    # ------------------------------------------------------------------ acting
+    def act(self, obs: Observation) -> Action:
+        poses = self._poses()
+        if self.plan is None or (not obs.holding and self._anchor_disturbed(poses)):
+            self._make_plan(poses)
+        held = self.world.gripper.held
+        if obs.holding and held is not None:
+            target = next((t for b, t in self.plan if b == held), None)
+            if target is None:  # holding a block the plan does not need: put it somewhere free
+                target = np.r_[self._free_spot(poses, [], exclude={held}), 0.025]
+            return self._place(poses, held, target)
+        for b, t in self.plan:
+            if not self._at(poses[b], t):
+                return self._grasp(poses, b)
+        # Everything is at its target but progress is not 4 (e.g. a slightly loose row): re-plan.
+        self._make_plan(poses)
+        return self._grasp(poses, self.plan[0][0])
+
+    def _grasp(self, poses, b: int) -> Action:
+        px, R = self.world.px, self.world.n_rot
+        psi = face_yaw(poses[b, 3:])
+        tip_z = poses[b, 2] + 0.025 - 0.03
+        rot = self._clearest_rot(poses, poses[b, :2], [psi, psi + np.pi / 2], skip={b}, tip_z=tip_z)
+        self.rel_yaw = ((psi - 2 * np.pi * rot / R) + np.pi / 4) % (np.pi / 2) - np.pi / 4
+        row, col = world_to_pixel(poses[b, 0], poses[b, 1], px)
+        return Action("grasp", rot, int(np.clip(row, 0, px - 1)), int(np.clip(col, 0, px - 1)))
+
+    def _place(self, poses, held: int, target: np.ndarray) -> Action:
+        px, R = self.world.px, self.world.n_rot
+        anchor_yaw = face_yaw(poses[self.anchor[0], 3:])
+        want = anchor_yaw - self.rel_yaw
+        rot = self._clearest_rot(poses, target[:2], [want, want + np.pi / 2], skip={held}, tip_z=target[2] - 0.02)
+        row, col = world_to_pixel(target[0], target[1], px)
+        return Action("place", rot, int(np.clip(row, 0, px - 1)), int(np.clip(col, 0, px - 1)))
+
+    def _clearest_rot(self, poses, xy, yaws, skip, tip_z) -> int:
+        """Among the candidate jaw yaws, the grid rotation whose open fingers are farthest from other blocks."""
+        R = self.world.n_rot
+        reach = MAX_OPENING / 2 + FINGER_HALF[0]
+        best, best_clear = None, -np.inf
+        for yaw in yaws:
+            rot = nearest_rotation(yaw, R)
+            ang = 2 * np.pi * rot / R
+            fingers = [np.asarray(xy) + s * reach * np.array([np.cos(ang), np.sin(ang)]) for s in (-1, 1)]
+            obstacles = [poses[i, :2] for i in range(len(poses)) if i not in skip and poses[i, 2] + 0.025 > tip_z]
+            clear = min([np.linalg.norm(f - o) for f in fingers for o in obstacles] + [1.0])
+            if clear > best_clear + 1e-9:
+                best, best_clear = rot, clear
+        return best

@@ -1,0 +1,161 @@
+"""SPOT-Q network: Q = ASE . w, rotation sign convention, world-rotation consistency, DenseNet."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from ssr.config import load_profile
+from ssr.spotq.network import ASE_DIM, QNetwork, rotate
+from ssr.spotq.trunks import DenseNet121Trunk, densenet_feature_keys
+from ssr.world.geometry import rotation_angle
+
+torch.set_num_threads(1)
+
+
+def make_net(n_rotations=4, px=32, seed=0):
+    torch.manual_seed(seed)
+    prof = load_profile("smoke", {"world": {"n_rotations": n_rotations, "heightmap_px": px}})
+    net = QNetwork(prof.world, prof.spotq)
+    # Non-trivial BN running statistics so eval mode is not an identity.
+    for m in net.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.2, 0.2)
+            m.running_var.uniform_(0.5, 1.5)
+    return net
+
+
+def scene(px=32, seed=1):
+    """A table with two coloured blocks of different heights, plus a little sensor noise."""
+    rng = np.random.default_rng(seed)
+    color = np.full((px, px, 3), 90, np.uint8)
+    depth = np.zeros((px, px, 3), np.float32)
+    for (r0, c0, h, rgb) in ((5, 18, 0.05, (255, 87, 89)), (20, 6, 0.1, (78, 121, 167))):
+        r0, c0 = r0 + int(rng.integers(0, 3)), c0 + int(rng.integers(0, 3))
+        color[r0:r0 + 7, c0:c0 + 6] = rgb
+        depth[r0:r0 + 7, c0:c0 + 6] = h
+    color = np.clip(color + rng.integers(-5, 6, color.shape), 0, 255).astype(np.uint8)
+    depth += rng.random((px, px, 3), dtype=np.float32) * 0.002
+    return color, depth
+
+
+@pytest.mark.parametrize("primitive", ["grasp", "place"])
+def test_q_equals_ase_dot_final_weight(primitive):
+    net = make_net()
+    c, d = scene()
+    q = net.q_maps(c, d, primitive)
+    e = net.embed(c, d, primitive)
+    w = net.final_weight(primitive)
+    assert q.shape == (4, 32, 32) and e.shape == (4, 32, 32, ASE_DIM) and w.shape == (ASE_DIM,)
+    assert q.abs().max() > 1e-3  # not a degenerate all-zero map
+    torch.testing.assert_close(e @ w, q, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(net.q_maps(c, d, primitive, rotations=[2]), q[2:3])
+
+
+def test_rotation_sign_matches_world_yaw():
+    """Rotating the input of rotation r brings a bar at world yaw theta_r onto +x (the cols)."""
+    px, R = 33, 8
+    c0 = (px - 1) / 2
+    for r in range(R):
+        th = rotation_angle(r, R)
+        img = torch.zeros(1, 1, px, px)
+        for t in np.linspace(2, 14, 25):  # world direction (cos th, sin th) = (+col, +row)
+            img[0, 0, int(round(c0 + t * math.sin(th))), int(round(c0 + t * math.cos(th)))] = 1
+        out = rotate(img, torch.tensor([-th]))[0, 0]
+        rows, cols = torch.nonzero(out > 0.5, as_tuple=True)
+        assert len(rows) > 5
+        assert (rows.float() - c0).abs().max() <= 1.0, f"rotation {r}: bar not on the centre row"
+        assert (cols.float() - c0).min() >= 0.0, f"rotation {r}: bar on -x, wrong rotation sign"
+
+
+@pytest.mark.parametrize("n_rotations", [4, 8])
+def test_world_rotation_consistency(n_rotations):
+    """Scene rotated +90 deg in the world (CCW from +x to +y) -> Q of rotation r + R/4 is Q of
+    rotation r rotated by +90 deg. In array terms: I2[i, j] = I[px-1-j, i] = np.rot90(I, -1).
+
+    Exact where theta_r is a multiple of 90 deg. At 45 deg, nearest-neighbour rotation of an
+    even-sided grid has exact ties along the diagonals (a sample point falls midway between two
+    pixels), which no rounding rule resolves symmetrically, so those maps agree only closely."""
+    net = make_net(n_rotations)
+    c, d = scene()
+    k = n_rotations // 4
+    c2 = np.ascontiguousarray(np.rot90(c, -1, axes=(0, 1)))
+    d2 = np.ascontiguousarray(np.rot90(d, -1, axes=(0, 1)))
+    for primitive in ("grasp", "place"):
+        q = net.q_maps(c, d, primitive).numpy()
+        q2 = net.q_maps(c2, d2, primitive).numpy()
+        for r in range(n_rotations):
+            expected = np.rot90(q[r], -1)
+            got = q2[(r + k) % n_rotations]
+            if (4 * r) % n_rotations == 0:
+                np.testing.assert_allclose(got, expected, atol=1e-5, rtol=1e-4)
+            else:
+                assert np.corrcoef(got.ravel(), expected.ravel())[0, 1] > 0.85
+                # the wrong direction (-90 deg) would match far worse
+                assert np.abs(got - expected).mean() < 0.3 * np.abs(got - np.rot90(q[r], 1)).mean()
+    # and the map really depends on the rotation (otherwise the test above is vacuous)
+    q = net.q_maps(c, d, "grasp").numpy()
+    assert np.abs(q[0] - q[1]).max() > 1e-3
+    assert np.abs(q[1] - np.rot90(q[0], -1)).max() > 1e-3
+
+
+def test_forward_rotation_matches_q_maps_and_keeps_grads():
+    net = make_net()
+    c, d = scene()
+    c2, d2 = scene(seed=2)
+    net.eval()
+    out = net.forward_rotation(np.stack([c, c2]), np.stack([d, d2]), "place", [3, 1])
+    assert out.shape == (2, 32, 32) and out.requires_grad
+    torch.testing.assert_close(out[0].detach(), net.q_maps(c, d, "place")[3], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(out[1].detach(), net.q_maps(c2, d2, "place")[1], atol=1e-5, rtol=1e-5)
+    net.train()
+    net.zero_grad()
+    net.forward_rotation(c, d, "place", [0])[0, 5, 5].backward()
+    assert all(p.grad is None for p in net.nets["grasp"].parameters())
+    assert net.nets["place"].final.weight.grad.abs().sum() > 0
+    assert net.training  # q_maps restores the module's mode
+    net.q_maps(c, d, "grasp")
+    assert net.training
+
+
+def test_input_errors():
+    net = make_net()
+    c, d = scene()
+    with pytest.raises(ValueError, match="uint8"):
+        net.q_maps(c.astype(np.float32), d, "grasp")
+    with pytest.raises(ValueError, match="primitive"):
+        net.q_maps(c, d, "push")
+    with pytest.raises(ValueError, match="rotation"):
+        net.forward_rotation(c, d, "grasp", [4])
+    with pytest.raises(ValueError, match=r"\(B, 32, 32, 3\)"):
+        net.q_maps(c[:16], d[:16], "grasp")
+
+
+def test_densenet121_structure_and_weight_loading(tmp_path):
+    torch.manual_seed(0)
+    trunk = DenseNet121Trunk()
+    n = sum(p.numel() for p in trunk.parameters())
+    assert n == 6_953_856  # torchvision densenet121 (7,978,856) minus its 1000-way classifier
+    assert trunk.out_channels == 1024 and trunk.stride == 32
+    trunk.eval()
+    x = torch.randn(1, 3, 64, 64)
+    with torch.no_grad():
+        y = trunk(x)
+    assert y.shape == (1, 1024, 2, 2)
+    # A torchvision-style file: "features." prefix, a classifier, and legacy "norm.1" names.
+    state = {"features." + k: v for k, v in trunk.features.state_dict().items()}
+    state = {k.replace("denselayer3.norm1.", "denselayer3.norm.1."): v for k, v in state.items()}
+    state["classifier.weight"] = torch.zeros(1000, 1024)
+    path = tmp_path / "densenet121.pth"
+    torch.save(state, path)
+    assert "denseblock2.denselayer3.norm1.weight" in densenet_feature_keys(state)
+    torch.manual_seed(1)
+    other = DenseNet121Trunk(str(path)).eval()
+    with torch.no_grad():
+        torch.testing.assert_close(other(x), y)
+    del state["features.norm5.weight"]
+    torch.save(state, path)
+    with pytest.raises(RuntimeError, match="norm5.weight"):
+        DenseNet121Trunk(str(path))
+    with pytest.raises(FileNotFoundError, match="never downloaded"):
+        DenseNet121Trunk(str(tmp_path / "missing.pth"))

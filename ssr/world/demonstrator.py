@@ -19,7 +19,8 @@ from ssr.types import Action, Observation
 from ssr.world.geometry import face_yaw, in_workspace, nearest_rotation, world_to_pixel
 from ssr.world.scene import FINGER_HALF, MAX_OPENING
 
-GAP_M = 0.06            # centre-to-centre spacing of row neighbours (1 cm between faces)
+GAP_M = 0.07            # centre-to-centre spacing of row neighbours (2 cm between faces: room for
+                        # a 45-degree rotation grid's misalignment)
 AT_TARGET_M = 0.015     # a block within this (xy and z) of its target is done
 CLEAR_SLOT_M = 0.075   # a slot closer than this to a block centre is obstructed
 FREE_SPOT_M = 0.10      # unstacked blocks go at least this far from every other block

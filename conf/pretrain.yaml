@@ -1,0 +1,8 @@
+# python -m ssr.pretrain task=<task|all> profile=<profile> [section.key=value ...]
+# Profile keys are overridden with their section prefix, e.g. spotq.train_actions=2000.
+task: stack                 # stack, row, unstack, vertical_square, or all (trained one after another)
+profile: cpu                # conf/profile/<name>.yaml
+run_dir: runs/pretrain      # resume state and learning curves: <run_dir>/<profile>/<task>/
+checkpoint_dir: checkpoints # shipped models: <checkpoint_dir>/<profile>/spotq-<task>.pt (+ .json sidecar)
+device: auto                # auto (cuda when available), cpu, cuda
+progress_bar: true

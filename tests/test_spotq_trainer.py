@@ -124,3 +124,23 @@ def test_cli(tmp_path, capsys):
                          f"checkpoint_dir={tmp_path}/c", "progress_bar=false"])
     assert out[0]["actions"] == 3 and (tmp_path / "c" / "smoke" / "spotq-unstack.pt").exists()
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["task"] == "unstack"
+
+
+def test_ships_the_better_validated_snapshot(tmp_path, monkeypatch):
+    prof = smoke(train_actions=6, eval_every_actions=3)
+    trainer = SpotQTrainer("stack", prof, run_dir=tmp_path / "run", checkpoint_dir=tmp_path / "ck",
+                           progress_bar=False)
+    calls = []
+
+    def fake_validate(state_dict=None):  # snapshot at action 3 scores 1.0, the final weights 0.0
+        calls.append(trainer.c.actions)
+        return {"success_rate": 1.0 if trainer.c.actions == 3 else 0.0, "n": 1, "successes": 0, "actions": 8}
+    monkeypatch.setattr(trainer, "validate", fake_validate)
+    meta = trainer.run()
+    assert calls == [3, 6]
+    assert meta["selected"] == "snapshot@3" and meta["success_rate"] == 1.0 and meta["final_success_rate"] == 0.0
+    shipped = torch.load(tmp_path / "ck" / "smoke" / "spotq-stack.pt", weights_only=True)["state_dict"]
+    snap = trainer.best["state_dict"]
+    assert all(torch.equal(shipped[k], snap[k]) for k in snap)
+    final = trainer.net.state_dict()
+    assert any(not torch.equal(shipped[k], final[k]) for k in snap)

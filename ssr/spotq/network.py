@@ -49,8 +49,10 @@ COLOR_MEAN = (0.485, 0.456, 0.406)
 COLOR_STD = (0.229, 0.224, 0.225)
 DEPTH_MEAN_M, DEPTH_STD_M = 0.01, 0.03
 # Rotations per batch in the no-grad forward: all at once for the small trunk; DenseNet at
-# 640 px holds large concatenated activations, so it goes a few at a time.
+# 640 px holds large concatenated activations, so it goes a few at a time on a GPU and one at
+# a time on a CPU (measured: 1.25 s per rotation singly vs 1.35 s in pairs, 1 thread).
 INFER_CHUNK = {"small": 64, "densenet121": 4}
+INFER_CHUNK_CPU = {"small": 64, "densenet121": 1}
 
 
 def padded_side(px: int, zoom: int, stride: int) -> int:
@@ -132,7 +134,6 @@ class QNetwork(nn.Module):
         if (self.side - self.zoom * self.px) % 2 or (self.out_side - self.px) % 2:
             raise ValueError(f"heightmap_px={self.px} cannot be padded symmetrically for stride {self.stride}")
         self.crop = (self.out_side - self.px) // 2
-        self.infer_chunk = INFER_CHUNK[spotq_cfg.trunk]
         self.config = {"world": asdict(world_cfg), "spotq": asdict(spotq_cfg)}
         self.register_buffer("color_mean", torch.tensor(COLOR_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("color_std", torch.tensor(COLOR_STD).view(1, 3, 1, 1), persistent=False)
@@ -200,8 +201,9 @@ class QNetwork(nn.Module):
         if c.shape[0] != 1:
             raise ValueError("q_maps / embed take one observation; use forward_rotation for batches")
         rots = self._rotations(rotations)
-        for i in range(0, len(rots), self.infer_chunk):
-            chunk = rots[i:i + self.infer_chunk]
+        step = (INFER_CHUNK_CPU if self.device.type == "cpu" else INFER_CHUNK)[self.trunk_name]
+        for i in range(0, len(rots), step):
+            chunk = rots[i:i + step]
             n = len(chunk)
             yield chunk, self._ase_rotated_back(net, c.expand(n, -1, -1, -1), d.expand(n, -1, -1, -1),
                                                 self._angles(chunk))

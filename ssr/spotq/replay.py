@@ -112,12 +112,15 @@ class ReplayBuffer:
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict:
-        """Tensors and ints only (loadable with ``torch.load(weights_only=True)``); filled part only."""
+        """Tensors and ints only (loadable with ``torch.load(weights_only=True)``); filled part only.
+
+        The tensors share memory with the buffer (no copy of the images): save them before the
+        next ``add``."""
         n = len(self)
         return {"px": self.px, "capacity": self.capacity, "use_trial_reward": self.use_trial_reward,
-                "n_added": self.n_added, "color": torch.from_numpy(self.color[:n].copy()),
-                "depth": torch.from_numpy(self.depth[:n].copy()),
-                **{k: torch.from_numpy(v[:n].copy()) for k, v in self.f.items()}}
+                "n_added": self.n_added, "color": torch.from_numpy(self.color[:n]),
+                "depth": torch.from_numpy(self.depth[:n]),
+                **{k: torch.from_numpy(v[:n]) for k, v in self.f.items()}}
 
     @classmethod
     def from_state_dict(cls, state: dict) -> "ReplayBuffer":

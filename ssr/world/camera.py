@@ -42,8 +42,10 @@ class HeightmapCamera:
     def __init__(self, px: int, offset_xy=(0.0, 0.0)):
         self.px = px
         self.offset = np.asarray(offset_xy, dtype=float)
-        eye = [self.offset[0], self.offset[1], EYE_Z]
-        target = [self.offset[0], self.offset[1], 0.0]
+        # TinyRenderer samples each pixel at its corner, not its centre (measured: coverage was
+        # shifted by half a pixel); move the camera half a pixel so samples land on the centres.
+        cx, cy = self.offset + 0.5 * SIDE_M / px
+        eye, target = [cx, cy, EYE_Z], [cx, cy, 0.0]
         self.view = pb.computeViewMatrix(eye, target, [0, 1, 0])
         self.proj = _ortho(SIDE_M / 2, NEAR, FAR)
         # The planes TinyRenderer actually uses, read back the way it reads them.

@@ -26,6 +26,8 @@ increasing, and yaw is counter-clockwise in the world x-y plane, i.e. from +col 
 ``affine_grid``'s normalised (x, y) are (col, row) with the same orientation, so a rotation
 matrix in world (x, y) is used unchanged: rotating the *content* by -theta samples the input
 at R(+theta) q for each output point q. For a square image this is an exact rotation.
+With ``primitives.action_pose`` (at yaw 0 the jaws close along world x), the network therefore
+always judges jaws closing along its input's +col axis.
 Consequence (tested): if the scene is rotated by +phi = 2 pi k / R in the world, the Q map of
 rotation (r + k) mod R is the Q map of rotation r rotated by +phi.
 """
@@ -138,6 +140,11 @@ class QNetwork(nn.Module):
         self.register_buffer("color_mean", torch.tensor(COLOR_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("color_std", torch.tensor(COLOR_STD).view(1, 3, 1, 1), persistent=False)
 
+    @classmethod
+    def from_profile(cls, profile) -> "QNetwork":
+        """``QNetwork(profile.world, profile.spotq)``."""
+        return cls(profile.world, profile.spotq)
+
     # ---------------------------------------------------------------- helpers
     @property
     def device(self) -> torch.device:
@@ -158,8 +165,8 @@ class QNetwork(nn.Module):
     def prepare(self, color, depth) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, px, px, 3) uint8 colour and float depth (or unbatched) -> two (B, 3, S, S)
         normalised, zoomed, padded tensors (not yet rotated)."""
-        c = torch.as_tensor(np.asarray(color) if not torch.is_tensor(color) else color)
-        d = torch.as_tensor(np.asarray(depth) if not torch.is_tensor(depth) else depth)
+        c = color if torch.is_tensor(color) else torch.from_numpy(np.ascontiguousarray(color))
+        d = depth if torch.is_tensor(depth) else torch.from_numpy(np.ascontiguousarray(depth))
         if c.ndim == 3:
             c, d = c.unsqueeze(0), d.unsqueeze(0)
         shape = (c.shape[0], self.px, self.px, 3)

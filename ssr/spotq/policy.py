@@ -142,6 +142,12 @@ class SpotQPolicy:
         self.place_dilation_m = place_dilation_m
         self.trial_info: dict = {}
 
+    @classmethod
+    def from_checkpoint(cls, task: str, profile_name: str, checkpoint_dir: str | Path | None = None) -> "SpotQPolicy":
+        """The shipped policy of ``task`` with that task's place mask (the SPOT-Q ceiling method)."""
+        from ssr.world.tasks import TASK_INFO
+        return cls(load_spotq(task, profile_name, checkpoint_dir), TASK_INFO[task].place_dilation_m)
+
     def reset(self, trial_info: dict) -> None:
         self.trial_info = dict(trial_info)
 
@@ -149,7 +155,7 @@ class SpotQPolicy:
         q = self.embedder.q_maps(obs.color, obs.depth, obs.primitive)
         mask = action_mask(obs.height, obs.primitive, self.place_dilation_m, self.embedder.px)
         rot, row, col, value = masked_argmax(q, mask)
-        decision = {"method": self.method, "policy": self.embedder.name, "q_max": value,
+        decision = {"method": self.method, "policy": self.embedder.name, "q_max": value, "rot": rot,
                     "points": [{"px": [row, col], "label": "argmax", "score": value}]}
         return Action(obs.primitive, rot, row, col), decision
 

@@ -381,7 +381,8 @@ class SpotQTrainer:
     def _snapshot_eval(self) -> None:
         result = self.validate()
         if self.best is None or result["success_rate"] > self.best["success_rate"]:
-            self.best = {"actions": self.c.actions, "train_steps": self.c.train_steps, **result,
+            self.best = {**result, "val_actions": result["actions"], "actions": self.c.actions,
+                         "train_steps": self.c.train_steps,
                          "state_dict": {k: v.detach().cpu().clone() for k, v in self.net.state_dict().items()}}
 
     def ship(self) -> dict:

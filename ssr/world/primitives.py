@@ -15,8 +15,8 @@ import numpy as np
 from ssr.world.geometry import pixel_to_world, resolution, rotation_angle, world_to_pixel
 from ssr.world.scene import FINGER_TIP, HOME, MAX_OPENING, Scene
 
-DESCEND_SPEED = 0.35    # m/s
-TRANSIT_SPEED = 0.8     # m/s
+DESCEND_SPEED = 0.5     # m/s
+TRANSIT_SPEED = 1.2     # m/s
 BASE_FORCE = 40.0       # N, constraint force that drives the gripper base
 GRASP_DEPTH = 0.03      # fingertips go this far below the local top surface
 MIN_TIP_Z = 0.012       # fingertips never go closer to the table than this
@@ -130,7 +130,7 @@ class Gripper:
         self.p.resetJointState(self.s.gripper, 1, MAX_OPENING / 2)
         self.teleport([x, y, clear + FINGER_TIP], yaw)
         self.move([x, y, tip_z + FINGER_TIP], speed=DESCEND_SPEED)
-        self.set_fingers(0.0, int(0.35 * self.s.sim_hz))
+        self.set_fingers(0.0, int(0.25 * self.s.sim_hz))
         self.move([x, y, clear + FINGER_TIP], speed=DESCEND_SPEED)
         block = self.block_between_fingers() if self.jaw_gap() > HELD_GAP_MIN else None
         if block is None:

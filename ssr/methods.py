@@ -1,0 +1,97 @@
+"""Method registry: name -> builder(fold, profile, env_cfg) -> policy.
+
+A policy has ``reset(trial_info)``, ``act(obs) -> (Action, decision dict)`` and the cost
+attributes ``train_steps`` and ``annotated_actions`` that Table 4 reports. A new method is one
+``conf/method/<name>.yaml`` plus one builder registered here.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+from ssr.config import TASKS, EnvCfg, Profile, check_task
+
+
+def other_tasks(fold: str) -> list[str]:
+    """SSR's embedding functions for a fold: the other three tasks, in the original's order."""
+    return [t for t in ("row", "stack", "unstack", "vertical_square") if t != check_task(fold)]
+
+
+def load_embedders(fold: str, profile: Profile):
+    from ssr.spotq.policy import load_spotq
+
+    return [load_spotq(t, profile.name) for t in other_tasks(fold)]
+
+
+def _place_dilation(task: str):
+    from ssr.world.tasks import TASK_INFO
+
+    return TASK_INFO[task].place_dilation_m
+
+
+def _ssr(mode: str):
+    def build(fold: str, profile: Profile, env_cfg: EnvCfg, **opts):
+        from ssr.demos import load_demos
+        from ssr.policy import SSRPolicy
+
+        demos = load_demos(fold, profile.name, profile.eval.n_demos)
+        policy = SSRPolicy(load_embedders(fold, profile), demos, mode, _place_dilation(fold),
+                           profile.world.n_rotations, profile.world.heightmap_px, **opts)
+        policy.train_steps = 0  # no training on the test task (the paper's convention)
+        policy.annotated_actions = sum(d.annotated_actions for d in demos)
+        return policy
+    return build
+
+
+def _spot_q(fold: str, profile: Profile, env_cfg: EnvCfg, **opts):
+    from ssr.spotq.policy import SpotQPolicy, load_spotq
+
+    emb = load_spotq(fold, profile.name)
+    policy = SpotQPolicy(emb, _place_dilation(fold))
+    policy.train_steps = int(emb.train_steps)
+    policy.annotated_actions = int(emb.annotated_actions)
+    return policy
+
+
+def _transporter(fold: str, profile: Profile, env_cfg: EnvCfg, **opts):
+    from baselines.transporter.agent import build_transporter
+
+    return build_transporter(fold, profile, **opts)
+
+
+def _oracle(fold: str, profile: Profile, env_cfg: EnvCfg, **opts):
+    from baselines.scripted import OraclePolicy
+
+    return OraclePolicy(fold)
+
+
+def _random(fold: str, profile: Profile, env_cfg: EnvCfg, **opts):
+    from baselines.scripted import RandomPolicy
+
+    return RandomPolicy(profile)
+
+
+METHODS: dict[str, Callable] = {
+    "ssr_ccd": _ssr("ccd"),
+    "ssr_l2cd": _ssr("l2cd"),
+    "spot_q": _spot_q,
+    "transporter": _transporter,
+    "oracle": _oracle,
+    "random": _random,
+}
+
+
+def check_method(name: str) -> str:
+    if name not in METHODS:
+        raise ValueError(f"unknown method {name!r}; valid: {', '.join(METHODS)}")
+    return name
+
+
+def build_method(name: str, fold: str, profile: Profile, env_cfg: EnvCfg | None = None, **opts):
+    """Build a policy for ``fold`` (the held-out test task). Missing checkpoints/demos raise with the
+    command that makes them."""
+    check_method(name)
+    check_task(fold)
+    return METHODS[name](fold, profile, env_cfg or EnvCfg(), **opts)
+
+
+__all__ = ["METHODS", "TASKS", "build_method", "check_method", "load_embedders", "other_tasks"]

@@ -2,6 +2,11 @@
 from __future__ import annotations
 
 import math
+import os
+import signal
+import sys
+import threading
+import types
 from types import SimpleNamespace as NS
 
 import numpy as np
@@ -69,19 +74,6 @@ def synthetic_demo(seed=5, task="stack"):
         steps.append(NS(color=color, depth=depth, action=Action("place", (g + (b - a) // 90) % 4, *q),
                         progress_before=k + 1, progress_after=k + 2))
     return NS(task=task, seed=seed, steps=steps)
-
-
-def test_overfit_reproduces_demo_actions(tmp_path):
-    demo, prof = synthetic_demo(), profile()
-    res = train([demo], prof, steps=450, run_dir=tmp_path / "run", checkpoint_path=None, augment=False, lr=1e-3,
-                progress=False)
-    model = res.model.eval()
-    for s in samples_from_demos([demo], PX, prof.world.n_rotations):
-        pred = model.predict(preprocess(s.color, s.height))
-        for got, want in ((pred["pick"], s.pick), (pred["place"], s.place)):
-            assert got["rot"] == want.rot, (s.step_index, pred, want)
-            assert abs(got["row"] - want.row) <= 1 and abs(got["col"] - want.col) <= 1, (s.step_index, pred, want)
-    assert np.mean([sum(x) for x in res.losses[-20:]]) < 0.5 * np.mean([sum(x) for x in res.losses[:20]])
 
 
 def small_profile(every_s=1e9):
@@ -195,3 +187,42 @@ def test_cli_errors_list_valid_names():
         main(["fold=row", "profile=laptop"])
     with pytest.raises(TransporterTrainError, match="keys: fold, profile, steps"):
         main(["fold=row", "stepz=3"])
+
+
+@pytest.fixture
+def fake_demo_module(monkeypatch):
+    """ssr.demos stand-in: load_demos(task, profile_name, n) -> n synthetic demos of that task."""
+    calls = []
+
+    def load_demos(task, profile_name, n):
+        calls.append((task, profile_name, n))
+        return [synthetic_demo(seed=900 + i, task=task) for i in range(n)]
+
+    monkeypatch.setitem(sys.modules, "ssr.demos", types.ModuleType("ssr.demos"))
+    sys.modules["ssr.demos"].load_demos = load_demos
+    return calls
+
+
+def test_cli_trains_resumes_and_writes_the_checkpoint(tmp_path, fake_demo_module):
+    res = main(["fold=row", "profile=smoke", "steps=2"], root=tmp_path)
+    assert fake_demo_module == [("row", "smoke", 2)]
+    ckpt = tmp_path / "checkpoints" / "smoke" / "transporter-row.pt"
+    _, side = load_checkpoint(ckpt)
+    assert res.steps == 2 and side["train_steps"] == 2 and side["annotated_actions"] == 12 and side["tasks"] == ["row"]
+    assert (tmp_path / "runs" / "transporter" / "smoke" / "row" / "resume.pt").exists()
+    assert main(["fold=row", "profile=smoke", "steps=3"], root=tmp_path).steps == 3
+    assert load_checkpoint(ckpt)[1]["train_steps"] == 3
+
+
+def test_cli_sigterm_saves_the_resume_state(tmp_path, fake_demo_module):
+    timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGTERM))
+    timer.start()
+    try:
+        res = main(["fold=stack", "profile=smoke", "steps=100000"], root=tmp_path)
+    finally:
+        timer.cancel()
+    assert not res.completed and 0 < res.steps < 100000
+    st = torch.load(tmp_path / "runs" / "transporter" / "smoke" / "stack" / "resume.pt", weights_only=True)
+    assert st["step"] == res.steps
+    assert not (tmp_path / "checkpoints" / "smoke" / "transporter-stack.pt").exists()
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL

@@ -237,7 +237,8 @@ def _truthy(v: str) -> bool:
     raise TransporterTrainError(f"fresh={v!r}: use true or false")
 
 
-def main(argv: list[str] | None = None) -> TrainResult:
+def main(argv: list[str] | None = None, root: str | os.PathLike = REPO) -> TrainResult:
+    """The command line. root: where runs/ and checkpoints/ go (the repo; tests use a temporary one)."""
     args = _parse(sys.argv[1:] if argv is None else argv)
     fold = check_task(args["fold"])
     profile = load_profile(args.get("profile", "cpu"))
@@ -254,8 +255,8 @@ def main(argv: list[str] | None = None) -> TrainResult:
         print(f"\nsignal {signum}: saving the resume state after this step", file=sys.stderr)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    run_dir = REPO / "runs" / "transporter" / profile.name / fold
-    ckpt = REPO / "checkpoints" / profile.name / f"transporter-{fold}.pt"
+    run_dir = Path(root) / "runs" / "transporter" / profile.name / fold
+    ckpt = Path(root) / "checkpoints" / profile.name / f"transporter-{fold}.pt"
     try:
         res = train(demos, profile, steps=int(args["steps"]) if "steps" in args else None, run_dir=run_dir,
                     checkpoint_path=ckpt, seed=int(args.get("seed", 0)), fresh=_truthy(args.get("fresh", "false")),

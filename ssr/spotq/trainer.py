@@ -31,7 +31,6 @@ to ``checkpoints/<profile>/spotq-<task>.pt`` with its sidecar.
 from __future__ import annotations
 
 import csv
-import math
 import os
 import random
 import time
@@ -309,11 +308,21 @@ class SpotQTrainer:
         return float(pred.detach())
 
     # ------------------------------------------------------------------ trials and statistics
-    def _start_trial(self, world) -> Observation:
-        index = self.c.trials_started
-        self.c.trials_started += 1
-        self.trial = TrialLog(index=index, seed=train_seed(self.task, index))
-        obs = world.reset(self.trial.seed)
+    def _start_trial(self, world, max_skips: int = 10) -> Observation:
+        """Reset the world with the next training seed; a seed the world cannot build a scene for
+        (WorldError) is skipped, up to ``max_skips`` in a row."""
+        from ssr.world.env import WorldError
+
+        for attempt in range(max_skips + 1):
+            index = self.c.trials_started
+            self.c.trials_started += 1
+            self.trial = TrialLog(index=index, seed=train_seed(self.task, index))
+            try:
+                obs = world.reset(self.trial.seed)
+                break
+            except WorldError:
+                if attempt == max_skips:
+                    raise
         self.trial.max_progress = int(obs.progress)
         return obs
 

@@ -1,0 +1,3 @@
+# Uniformly random actions: a lower sanity bound.
+name: random
+options: {}

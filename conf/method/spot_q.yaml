@@ -1,0 +1,3 @@
+# The ceiling: the test task's own SPOT-Q policy, greedy (trained on the test task: not a transfer method).
+name: spot_q
+options: {}

@@ -1,0 +1,97 @@
+"""One trial: one policy, one seeded initial scene, one MCAP record.
+
+The scene is a function of (fold, trial index) only: ``trial_seed`` gives every method the same
+start. The record is written under a temporary name and renamed when the trial is complete.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from ssr.config import TASKS, EnvCfg, Profile
+from ssr.record import TrialWriter
+from ssr.world import tasks
+from ssr.world.env import BlockWorld
+
+
+def trial_seed(profile: Profile, fold: str, trial: int) -> int:
+    """Seed of the initial scene for a fold's trial: the same for every method and env."""
+    return profile.eval.seed_base + 1000 * TASKS.index(fold) + int(trial)
+
+
+def trial_path(out: str | Path, method: str, fold: str, trial: int) -> Path:
+    return Path(out) / method / fold / f"trial_{int(trial):03d}.mcap"
+
+
+def checkpoint_hashes(policy) -> dict[str, str]:
+    """sha256 of every checkpoint a policy uses, by name (for the record's provenance)."""
+    out = {}
+    for emb in getattr(policy, "embedders", []) or []:
+        out[f"spotq-{emb.name}"] = emb.sha256
+    emb = getattr(policy, "embedder", None)
+    if emb is not None:
+        out[f"spotq-{emb.name}"] = emb.sha256
+    side = getattr(policy, "sidecar", None)
+    if isinstance(side, dict) and side.get("sha256"):
+        out[getattr(policy, "name", "model")] = side["sha256"]
+    return out
+
+
+def had_reversal(task: str, progress: list[int]) -> bool:
+    """Any drop of progress from one action to the next; unstack has no reversals (a drop there
+    is a topple, which ends the trial as a failure)."""
+    if task == "unstack":
+        return False
+    return any(tasks.is_reversal(a, b) for a, b in zip(progress[:-1], progress[1:]))
+
+
+def run_trial(method: str, policy, fold: str, trial: int, profile: Profile, env_cfg: EnvCfg,
+              path: str | Path, config: dict | None = None) -> dict:
+    """Run ``policy`` on fold ``fold``'s trial ``trial`` and write ``path``; returns the summary row."""
+    seed = trial_seed(profile, fold, trial)
+    world = BlockWorld(fold, profile, env_cfg)
+    t_start = time.perf_counter()
+    try:
+        obs = world.reset(seed)
+        policy.reset({"seed": seed, "trial": trial, "fold": fold, "world": world})
+        meta = {"trial": {"method": method, "fold": fold, "task": fold, "env": env_cfg.name, "trial": trial,
+                          "seed": seed, "profile": profile.name, "initial_poses": world.block_poses().tolist()},
+                "config": config or {"profile": asdict(profile), "env": asdict(env_cfg)},
+                "provenance": {"checkpoints": checkpoint_hashes(policy)}}
+        progress = [obs.progress]
+        with TrialWriter(path, meta) as rec:
+            step, res = 0, None
+            while res is None or not res.done:
+                rec.log_observation(step, obs.color, obs.height)
+                t0 = time.perf_counter()
+                action, decision = policy.act(obs)
+                t_decide = time.perf_counter() - t0
+                decision = {k: v for k, v in decision.items() if k != "step"}
+                rec.log_decision(step, decision)
+                prev = obs.progress
+                res = world.step(action)
+                progress.append(res.progress)
+                rec.log_step(step, {"action": action.to_dict(), "primitive": action.primitive,
+                                    "progress_before": prev, "progress_after": res.progress,
+                                    "grasp_success": res.grasp_success, "place_success": res.place_success,
+                                    "reversal": res.reversal, "transition": res.transition,
+                                    "end_reason": res.end_reason,
+                                    "timings": {"decision_s": t_decide, **res.timings}})
+                obs, step = res.obs, step + 1
+            rec.log_observation(step, obs.color, obs.height)
+            seq = progress[1:]
+            summary = {"method": method, "fold": fold, "task": fold, "env": env_cfg.name, "trial": int(trial),
+                       "seed": seed, "success": bool(res.success), "n_actions": world.n_actions,
+                       "ideal_actions": tasks.TASK_INFO[fold].ideal_actions, "max_progress": int(max(progress)),
+                       "progress_seq": seq, "had_reversal": had_reversal(fold, progress),
+                       "train_steps": int(getattr(policy, "train_steps", 0)),
+                       "annotated_actions": int(getattr(policy, "annotated_actions", 0)),
+                       "initial_progress": progress[0], "end_reason": res.end_reason,
+                       "profile": profile.name, "wall_s": time.perf_counter() - t_start,
+                       "path": str(Path(method) / fold / Path(path).name)}
+            rec.log_summary(summary)
+        return summary
+    finally:
+        world.close()
+

@@ -101,9 +101,11 @@ def bench_paper(rotations: int = 2) -> dict:
 
 def bench_spotq(profile_name: str = "cpu", train_actions: int = 30, paper_rotations: int = 2,
                 threads: int | None = None) -> dict:
-    """All SPOT-Q measurements (see the module docstring). threads: torch threads (default: keep)."""
-    if threads:
-        torch.set_num_threads(threads)
+    """All SPOT-Q measurements (see the module docstring).
+
+    threads: torch threads; default the profile's ``spotq.threads`` (what training uses). On a
+    shared 2-core machine 2 threads are much slower whenever another process holds a core."""
+    torch.set_num_threads(threads or load_profile(profile_name).spotq.threads)
     out = {"profile": profile_name, "threads": torch.get_num_threads(), **bench_network(profile_name)}
     if train_actions > 0:
         out.update(bench_training(profile_name, train_actions=train_actions))

@@ -5,8 +5,8 @@ Per step, with M embedding functions and the N demos that have a step for the cu
 (progress, primitive):
 1. Embed: each E_m on the live frame once (M embeds; Alg. 1 line 6 is loop-invariant in n), and
    on each demo frame once per (policy, demo, progress, primitive), cached in memory and,
-   with ``cache_dir``, on disk. ``literal=True`` recomputes the demo ASEs on every call, the
-   cost of Alg. 1 as written (for benchmarking; the result is the same).
+   with ``cache_dir``, on disk. ``literal=True`` is Alg. 1 as written: the live frame embedded
+   once per PDP and the demo ASEs recomputed on every call (for benchmarking; same result).
 2. Correspond: :func:`ssr.correspond.f_corr_batched` over all PDPs (L2CD or CCD).
 3. Select: the PDP with the smallest delta (ties: first pair, policy then demo order) and act
    on its live match.
@@ -252,7 +252,10 @@ class SSRPolicy:
 
         stats = {"cache_hits": 0, "disk_hits": 0, "demo_embeds": 0}
         t0 = time.perf_counter()
-        H_l = [self._embed(m, obs.color, obs.depth, primitive) for m in range(len(self.embedders))]
+        # Alg. 1 as written embeds the live frame inside the PDP loop (line 6): N times per policy.
+        n_live = len(steps) if self.literal else 1
+        H_l = [[self._embed(m, obs.color, obs.depth, primitive) for _ in range(n_live)][-1]
+               for m in range(len(self.embedders))]
         t1 = time.perf_counter()
         H_d = [torch.stack([self._demo_ase(m, n, s, p, primitive, stats).to(H_l[m].device) for n, s in steps])
                for m in range(len(self.embedders))]                    # M x (N, A, D_m)

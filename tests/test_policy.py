@@ -157,12 +157,12 @@ def test_demo_ases_are_cached_per_policy_demo_progress_primitive():
     assert [e.calls for e in embs] == [10, 10] and d["demo_embeds"] == 4
 
 
-def test_literal_mode_recomputes_demo_ases_every_call():
+def test_literal_mode_recomputes_live_and_demo_ases_every_call():
     embs = [PatchEmbedder("p0"), PatchEmbedder("p1", "b" * 64)]
     pol = make(embs, literal=True)
     a1, d1 = pol.act(obs())
     a2, d2 = pol.act(obs())
-    assert [e.calls for e in embs] == [6, 6] and d2["demo_embeds"] == 4 and d2["cache_hits"] == 0
+    assert [e.calls for e in embs] == [8, 8]  # per act: N live + N demo embeds and d2["demo_embeds"] == 4 and d2["cache_hits"] == 0
     assert a1 == a2 and np.array_equal(d1["C"], d2["C"])
     a3, d3 = make([PatchEmbedder("p0"), PatchEmbedder("p1", "b" * 64)]).act(obs())
     assert a3 == a1 and np.array_equal(d3["C"], d1["C"]) and np.array_equal(d3["A"], d1["A"])

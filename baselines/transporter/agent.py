@@ -19,8 +19,7 @@ import torch
 from ssr.checkpoints import REPO, CheckpointError, load_checkpoint
 from ssr.config import Profile, check_task, load_profile
 from ssr.types import Action, Observation
-from baselines.transporter.network import TransporterModel, preprocess
-from baselines.transporter.train import FORMAT
+from baselines.transporter.network import FORMAT, TransporterModel, preprocess
 
 
 def train_command(fold: str, profile_name: str) -> str:

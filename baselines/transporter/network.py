@@ -19,6 +19,7 @@ from baselines.transporter.transport import Transport
 # ravens utils.preprocess constants: colour in [0, 1] (all three channels), height in metres.
 COLOR_MEAN, COLOR_STD = 0.18877631, 0.07276466
 HEIGHT_MEAN, HEIGHT_STD = 0.00509261, 0.00903967
+FORMAT = "transporter-v1"  # checkpoint payload format tag
 IN_CHANNELS = 6
 PLACE_DIM = 3  # feature channels of the key and query nets (ravens' output_dim = kernel_dim = 3)
 # normalised value of an empty pixel (colour 0, height 0): the padding and warp fill value

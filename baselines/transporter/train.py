@@ -26,9 +26,8 @@ from ssr.checkpoints import REPO, save_checkpoint
 from ssr.config import TASKS, Profile, check_task, load_profile
 from ssr.types import Action
 from baselines.transporter.augment import sample_se2, se2_warp_image
-from baselines.transporter.network import TransporterModel, preprocess
+from baselines.transporter.network import FORMAT, TransporterModel, preprocess
 
-FORMAT = "transporter-v1"
 CLI_KEYS = ("fold", "profile", "steps", "seed", "n_demos", "fresh")
 
 

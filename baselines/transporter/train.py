@@ -126,6 +126,22 @@ def _loss_curve(losses: list, n: int = 20) -> list[float]:
     return [round(float(c.mean()), 4) for c in np.array_split(tot, min(n, len(tot)))]
 
 
+def _sidecar(profile: Profile, demos, sig: dict, step: int, wall: float, losses: list, n_samples: int) -> dict:
+    """How the checkpoint was made: exact optimiser steps, annotated actions (demo steps used), no
+    environment actions, wall time over all sessions, the demos, the config and the loss curve."""
+    tot = [round(a + b, 4) for a, b in losses]
+    w = profile.world
+    return dict(
+        method="transporter", fold=sig["tasks"][0] if len(sig["tasks"]) == 1 else None, tasks=sig["tasks"],
+        profile=profile.name, train_steps=step, annotated_actions=int(sum(len(d.steps) for d in demos)), actions=0,
+        wall_time_s=round(wall, 2), s_per_step=round(wall / step, 4) if step else None, n_demos=len(demos),
+        demo_seeds=sig["demo_seeds"], n_samples=n_samples, seed=sig["seed"],
+        config=dict(transporter=dataclasses.asdict(profile.transporter), model=sig["model"], lr=sig["lr"],
+                    augment=sig["augment"], world=dict(heightmap_px=w.heightmap_px, n_rotations=w.n_rotations)),
+        loss_tail=tot[-50:], loss_curve=_loss_curve(losses),
+        final_loss=round(float(np.mean(tot[-50:])), 4) if tot else None)
+
+
 def train(demos: Sequence, profile: Profile, *, steps: int | None = None, run_dir: str | os.PathLike,
           checkpoint_path: str | os.PathLike | None, seed: int = 0, augment: bool = True, fresh: bool = False,
           lr: float | None = None, progress: bool = True, stop: Callable[[], bool] = lambda: False,
@@ -201,18 +217,8 @@ def train(demos: Sequence, profile: Profile, *, steps: int | None = None, run_di
     sidecar, path = None, None
     if checkpoint_path is not None:
         path = Path(checkpoint_path)
-        tot = [round(a + b, 4) for a, b in losses]
-        sidecar = dict(
-            method="transporter", tasks=sig["tasks"], profile=profile.name, train_steps=step,
-            annotated_actions=int(sum(len(d.steps) for d in demos)), actions=0, wall_time_s=round(wall, 2),
-            s_per_step=round(wall / step, 4) if step else None, n_demos=len(demos), demo_seeds=sig["demo_seeds"],
-            n_samples=len(samples), seed=seed,
-            config=dict(transporter=dataclasses.asdict(t), world=dict(heightmap_px=profile.world.heightmap_px,
-                        n_rotations=profile.world.n_rotations), model=model.config, augment=augment, lr=lr),
-            loss_tail=tot[-50:], loss_curve=_loss_curve(losses),
-            final_loss=round(float(np.mean(tot[-50:])), 4) if tot else None)
         payload = dict(format=FORMAT, model_config=model.config, state_dict=model.state_dict())
-        sidecar = save_checkpoint(path, payload, sidecar)
+        sidecar = save_checkpoint(path, payload, _sidecar(profile, demos, sig, step, wall, losses, len(samples)))
     return TrainResult(model, step, True, losses, sidecar, path)
 
 

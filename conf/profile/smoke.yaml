@@ -16,7 +16,7 @@ spotq:
 transporter:
   n_pick_rotations: 4
   n_place_rotations: 4
-  crop_px: 8
+  crop_px: 16           # 8 px shrinks to 1x1 at the 1/8 bottleneck: a flat kernel
   width_mult: 0.125
   train_steps: 4
 eval:

@@ -18,4 +18,4 @@ transporter:
   n_place_rotations: 8
   crop_px: 32           # 22 cm at 7 mm/px (ravens: 20 cm); a 4x4 bottleneck, so the query kernel has shape
   width_mult: 0.25      # 0.31 s/step at this size on one core (0.78 s at half width)
-  train_steps: 2000     # ~10 min per fold on one core; the loss is still falling (see the sidecars)
+  train_steps: 1000     # ~5 min per fold on an idle core (0.31 s/step); ravens reports budgets from 1k steps

@@ -4,39 +4,20 @@ A checkpoint ``X.pt`` holds a dict of tensors (and plain Python values) loadable
 ``torch.load(weights_only=True)``; ``X.json`` beside it records how it was made."""
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import subprocess
 import time
 from pathlib import Path
 
 import torch
 
-REPO = Path(__file__).resolve().parent.parent
+from ssr.provenance import REPO, git_commit, sha256_file
+
+__all__ = ["REPO", "CheckpointError", "git_commit", "load_checkpoint", "read_sidecar", "save_checkpoint", "sha256_file"]
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, corrupt, or does not match its sidecar."""
-
-
-def sha256_file(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def git_commit() -> str:
-    """The repo's HEAD commit, with a '+dirty' suffix when the tree has changes; 'unknown' outside git."""
-    try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, timeout=5).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
-                               capture_output=True, text=True, timeout=5).stdout.strip()
-        return (sha or "unknown") + ("+dirty" if dirty else "")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 def sidecar_path(path: str | os.PathLike) -> Path:

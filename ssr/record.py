@@ -36,18 +36,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import importlib.metadata
 import json
 import math
 import os
 import platform
 import socket
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
@@ -64,6 +61,8 @@ from mcap.writer import CompressionType, Writer
 from mcap_protobuf.decoder import DecoderFactory
 from mcap_protobuf.schema import build_file_descriptor_set
 
+from ssr.provenance import git_commit_cached, sha256_file
+
 STEP_NS = 1_000_000_000
 _SLOT_NS = {"observation": 0, "decision": 1_000_000, "step": 2_000_000}
 MAGIC = b"\x89MCAP0\r\n"
@@ -72,7 +71,6 @@ ROW_FIELDS = ("method", "fold", "task", "env", "trial", "seed", "success", "n_ac
               "max_progress", "progress_seq", "had_reversal", "train_steps", "annotated_actions")
 PACKAGES = ("numpy", "torch", "pybullet", "mcap", "mcap-protobuf-support", "foxglove-schemas-protobuf",
             "protobuf", "rerun-sdk")
-_REPO = Path(__file__).resolve().parent.parent
 
 # RGBA in 0..1 for the foxglove annotations.
 _NORMAL = Color(r=0.25, g=0.6, b=1.0, a=1.0)
@@ -161,25 +159,6 @@ def _dumps(obj: Any) -> bytes:
 # --------------------------------------------------------------------------------- provenance
 
 
-def sha256_file(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-@lru_cache(maxsize=1)
-def _git_commit() -> str:
-    try:
-        run = lambda *a: subprocess.run(["git", *a], cwd=_REPO, capture_output=True, text=True, timeout=5).stdout.strip()
-        sha = run("rev-parse", "HEAD")
-        dirty = run("status", "--porcelain", "--untracked-files=no")
-        return (sha or "unknown") + ("+dirty" if dirty else "")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
 def provenance(checkpoints: Mapping[str, str | os.PathLike] | None = None) -> dict[str, Any]:
     """The ``provenance`` metadata: git commit (``+dirty`` when the tree has changes), package
     versions, python, hostname, platform, and ``checkpoints`` {name: sha256} of the given files."""
@@ -189,7 +168,7 @@ def provenance(checkpoints: Mapping[str, str | os.PathLike] | None = None) -> di
             versions[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
             versions[name] = "not installed"
-    return {"git_commit": _git_commit(), "packages": versions, "python": platform.python_version(),
+    return {"git_commit": git_commit_cached(), "packages": versions, "python": platform.python_version(),
             "hostname": socket.gethostname(), "platform": platform.platform(),
             "checkpoints": {k: sha256_file(p) for k, p in (checkpoints or {}).items()}}
 

@@ -5,7 +5,8 @@
     python -m ssr.sweep method=ssr_ccd fold=all env=shifted              # Table 5 (sim-to-real proxy)
     python -m ssr.sweep method=all fold=all hydra/launcher=joblib hydra.launcher.n_jobs=2
 
-Trials go to ``OUT/<method>/<fold>/trial_NNN.mcap`` (OUT defaults to ``runs/<profile>``) and
+Trials go to ``OUT/<method>/<fold>/trial_NNN.mcap`` (``.../<fold>/<env>/...`` off the nominal sim;
+OUT defaults to ``runs/<profile>``) and
 one summary row per completed trial is appended to ``OUT/index.jsonl``. A re-run skips complete
 trials, so a killed sweep loses at most the trials in flight.
 """
@@ -118,7 +119,7 @@ def run_job(cfg: DictConfig) -> dict:
         raise SystemExit(f"error: trials={n}; need at least 1")
     out = Path(schema.out)
     trials = range(schema.first_trial, schema.first_trial + n)
-    pending = [t for t in trials if not trial_path(out, method, fold, t).exists()]
+    pending = [t for t in trials if not trial_path(out, method, fold, t, env_cfg.name).exists()]
     if not pending:
         print(f"{method}/{fold}: all {n} trials complete in {out}, nothing to do", file=sys.stderr)
         return {"done": 0, "skipped": n}
@@ -130,7 +131,8 @@ def run_job(cfg: DictConfig) -> dict:
     wins = 0
     bar = tqdm(pending, desc=f"{method}/{fold}", unit="trial", disable=not schema.progress_bar)
     for k, t in enumerate(bar, 1):
-        row = run_trial(method, policy, fold, t, profile, env_cfg, trial_path(out, method, fold, t), resolved)
+        row = run_trial(method, policy, fold, t, profile, env_cfg, trial_path(out, method, fold, t, env_cfg.name),
+                        resolved)
         _append_index(out, row)
         wins += row["success"]
         bar.set_postfix(success=f"{wins}/{k}", last=row["end_reason"])

@@ -20,8 +20,11 @@ def trial_seed(profile: Profile, fold: str, trial: int) -> int:
     return profile.eval.seed_base + 1000 * TASKS.index(fold) + int(trial)
 
 
-def trial_path(out: str | Path, method: str, fold: str, trial: int) -> Path:
-    return Path(out) / method / fold / f"trial_{int(trial):03d}.mcap"
+def trial_path(out: str | Path, method: str, fold: str, trial: int, env: str = "sim") -> Path:
+    """OUT/<method>/<fold>/trial_NNN.mcap for the nominal sim; other envs get their own folder
+    below the fold (OUT/<method>/<fold>/<env>/...), so a shifted run never overwrites a nominal one."""
+    base = Path(out) / method / fold
+    return (base if env == "sim" else base / env) / f"trial_{int(trial):03d}.mcap"
 
 
 def checkpoint_hashes(policy) -> dict[str, str]:
@@ -89,7 +92,7 @@ def run_trial(method: str, policy, fold: str, trial: int, profile: Profile, env_
                        "annotated_actions": int(getattr(policy, "annotated_actions", 0)),
                        "initial_progress": progress[0], "end_reason": res.end_reason,
                        "profile": profile.name, "wall_s": time.perf_counter() - t_start,
-                       "path": str(Path(method) / fold / Path(path).name)}
+                       "path": str(trial_path("", method, fold, trial, env_cfg.name))}
             rec.log_summary(summary)
         return summary
     finally:

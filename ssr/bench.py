@@ -32,20 +32,21 @@ def bench_world(profile_name: str = "cpu", trials: int = 50, seed: int = 0) -> d
 
     profile = load_profile(profile_name)
     out: dict = {"profile": profile_name, "trials": trials, "seed": seed, "oracle": {}}
-    oracle_time = oracle_actions = 0.0
+    oracle_time = oracle_cpu = oracle_actions = 0.0
     for task in TASKS:
         world = BlockWorld(task, profile)
         wins, acts = [], []
         for k in tqdm(range(trials), desc=f"oracle {task}", leave=False):
             obs = world.reset(seed + k)
             oracle = Oracle(world, VARIANTS[task][k % len(VARIANTS[task])], seed + k)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             while True:
                 res = world.step(oracle.act(obs))
                 obs = res.obs
                 if res.done:
                     break
             oracle_time += time.perf_counter() - t0
+            oracle_cpu += time.process_time() - c0
             oracle_actions += world.n_actions
             wins.append(res.success)
             acts.append(world.n_actions)
@@ -70,6 +71,8 @@ def bench_world(profile_name: str = "cpu", trials: int = 50, seed: int = 0) -> d
         world.camera.render(world.scene.p)
         renders.append(time.perf_counter() - t0)
     out["actions_per_s"] = {"random": n / t_rand, "oracle": oracle_actions / oracle_time}
+    # Per second of this process's CPU time: what one core gives, whatever else the machine runs.
+    out["actions_per_cpu_s"] = {"oracle": oracle_actions / oracle_cpu}
     out["render_ms"] = 1000 * float(np.median(renders))
     out["heightmap_px"] = profile.world.heightmap_px
     out["torch_threads"] = torch.get_num_threads()

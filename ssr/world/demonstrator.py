@@ -43,6 +43,8 @@ class Oracle:
         self.plan: list[tuple[int, np.ndarray]] | None = None
         self.anchor: tuple[int, np.ndarray] | None = None
         self.rel_yaw = 0.0
+        self.last_place: tuple[int, np.ndarray, np.ndarray] | None = None  # (block, target, aim)
+        self.correction: dict[tuple[int, tuple], np.ndarray] = {}          # (block, target) -> xy offset
 
     # ------------------------------------------------------------------ planning
     def _poses(self) -> np.ndarray:
@@ -135,6 +137,7 @@ class Oracle:
     # ------------------------------------------------------------------ acting
     def act(self, obs: Observation) -> Action:
         poses = self._poses()
+        self._learn_from_last_place(poses)
         if self.plan is None or (not obs.holding and self._anchor_disturbed(poses)):
             self._make_plan(poses)
         held = self.world.gripper.held
@@ -159,12 +162,27 @@ class Oracle:
         row, col = world_to_pixel(poses[b, 0], poses[b, 1], px)
         return Action("grasp", rot, int(np.clip(row, 0, px - 1)), int(np.clip(col, 0, px - 1)))
 
+    def _learn_from_last_place(self, poses) -> None:
+        """After a place that missed, aim the next place of that block off by the miss (a person
+        re-placing a block corrects the same way); corrections accumulate, capped at 3 cm."""
+        if self.last_place is None:
+            return
+        b, target, aim = self.last_place
+        self.last_place = None
+        miss = target[:2] - poses[b, :2]
+        if np.linalg.norm(miss) > AT_TARGET_M / 2 and np.linalg.norm(miss) < 0.06:
+            key = (b, tuple(np.round(target, 3)))
+            corr = self.correction.get(key, np.zeros(2)) + miss
+            self.correction[key] = corr * min(1.0, 0.03 / max(np.linalg.norm(corr), 1e-9))
+
     def _place(self, poses, held: int, target: np.ndarray) -> Action:
         px, R = self.world.px, self.world.n_rot
         anchor_yaw = face_yaw(poses[self.anchor[0], 3:])
         want = anchor_yaw - self.rel_yaw
         rot = self._clearest_rot(poses, target[:2], [want, want + np.pi / 2], skip={held}, tip_z=target[2] - 0.02)
-        row, col = world_to_pixel(target[0], target[1], px)
+        aim = target[:2] + self.correction.get((held, tuple(np.round(target, 3))), np.zeros(2))
+        self.last_place = (held, np.asarray(target, float), aim)
+        row, col = world_to_pixel(aim[0], aim[1], px)
         return Action("place", rot, int(np.clip(row, 0, px - 1)), int(np.clip(col, 0, px - 1)))
 
     def _clearest_rot(self, poses, xy, yaws, skip, tip_z) -> int:

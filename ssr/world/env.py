@@ -111,6 +111,8 @@ class BlockWorld:
         poses = self.scene.block_poses()
         if not np.all(in_workspace(poses[:, 0], poses[:, 1], 0.02)):
             return False
+        if self.task != "unstack" and not (np.all(poses[:, 2] < 0.035) and np.all(tasks.tilt_deg(poses[:, 3:]) < 10)):
+            return False  # a block landed on another, or leans: not a clean start
         # Every task starts at progress 1 (a clean start, as the original's demo tool ensured).
         return tasks.progress(self.task, poses) == 1
 

@@ -101,3 +101,10 @@ def test_trial_is_deterministic(tmp_path, method):
         actions.append([s["action"] for s in read_trial(path).steps])
     assert rows[0]["seed"] == trial_seed(profile, "vertical_square", 3)
     assert rows[0]["progress_seq"] == rows[1]["progress_seq"] and actions[0] == actions[1]
+
+
+def test_missing_checkpoint_or_demos_name_the_command(tmp_path):
+    proc = sweep("method=spot_q", "fold=row", "trials=1", "profile=paper", f"out={tmp_path}", check=False)
+    assert proc.returncode != 0 and "python -m ssr.pretrain task=row profile=paper" in proc.stderr
+    proc = sweep("method=ssr_ccd", "fold=row", "trials=1", "profile=paper", f"out={tmp_path}", check=False)
+    assert proc.returncode != 0 and ("python -m ssr.demos" in proc.stderr or "python -m ssr.pretrain" in proc.stderr)

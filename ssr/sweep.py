@@ -136,11 +136,19 @@ def run_job(cfg: DictConfig) -> dict:
         _append_index(out, row)
         wins += row["success"]
         bar.set_postfix(success=f"{wins}/{k}", last=row["end_reason"])
-    latest = out.parent / "latest"
-    if out.parent.name == "runs" and (not latest.exists() or latest.is_symlink()):
-        latest.unlink(missing_ok=True)
-        latest.symlink_to(out.name)
+    _point_latest(out)
     return {"done": len(pending), "skipped": n - len(pending)}
+
+
+def _point_latest(out: Path) -> None:
+    """runs/latest -> the sweep's output (what ``analysis/tables.py`` reads by default)."""
+    latest = out.parent / "latest"
+    if out.parent.name != "runs" or (latest.exists() and not latest.is_symlink()):
+        return
+    tmp = out.parent / f".latest.{os.getpid()}"
+    tmp.unlink(missing_ok=True)
+    tmp.symlink_to(out.name)
+    os.replace(tmp, latest)  # atomic, so parallel jobs cannot collide
 
 
 @hydra.main(config_path="../conf", config_name="sweep", version_base="1.3")

@@ -208,7 +208,7 @@ class ClickRecorder:
         res = self.world.step(action)
         self.demo.steps.append(DemoStep(self.obs.color, self.obs.depth, action, before, res.progress))
         self.obs = res.obs
-        self.done = res.done and len(self.demo.steps) >= 2 * PAIRS or len(self.demo.steps) >= 2 * PAIRS
+        self.done = len(self.demo.steps) >= 2 * PAIRS
         if self.done:
             self.demo.final = self.obs
         return res

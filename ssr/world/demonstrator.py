@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from ssr.types import Action, Observation
-from ssr.world.geometry import face_yaw, in_workspace, nearest_rotation, world_to_pixel
+from ssr.world.geometry import face_yaw, in_workspace, nearest_rotation, rotation_angle, world_to_pixel
 from ssr.world.scene import FINGER_HALF, MAX_OPENING
 
 GAP_M = 0.07            # centre-to-centre spacing of row neighbours (2 cm between faces: room for
@@ -158,7 +158,7 @@ class Oracle:
         psi = face_yaw(poses[b, 3:])
         tip_z = poses[b, 2] + 0.025 - 0.03
         rot = self._clearest_rot(poses, poses[b, :2], [psi, psi + np.pi / 2], skip={b}, tip_z=tip_z)
-        self.rel_yaw = ((psi - 2 * np.pi * rot / R) + np.pi / 4) % (np.pi / 2) - np.pi / 4
+        self.rel_yaw = ((psi - rotation_angle(rot, R)) + np.pi / 4) % (np.pi / 2) - np.pi / 4
         row, col = world_to_pixel(poses[b, 0], poses[b, 1], px)
         return Action("grasp", rot, int(np.clip(row, 0, px - 1)), int(np.clip(col, 0, px - 1)))
 
@@ -192,7 +192,7 @@ class Oracle:
         best, best_clear = None, -np.inf
         for yaw in yaws:
             rot = nearest_rotation(yaw, R)
-            ang = 2 * np.pi * rot / R
+            ang = rotation_angle(rot, R)
             fingers = [np.asarray(xy) + s * reach * np.array([np.cos(ang), np.sin(ang)]) for s in (-1, 1)]
             obstacles = [poses[i, :2] for i in range(len(poses)) if i not in skip and poses[i, 2] + 0.025 > tip_z]
             clear = min([np.linalg.norm(f - o) for f in fingers for o in obstacles] + [1.0])

@@ -16,10 +16,10 @@ def other_tasks(fold: str) -> list[str]:
     return [t for t in ("row", "stack", "unstack", "vertical_square") if t != check_task(fold)]
 
 
-def load_embedders(fold: str, profile: Profile):
+def load_embedders(fold: str, profile: Profile, policy_seed: int = 0):
     from ssr.spotq.policy import load_spotq
 
-    return [load_spotq(t, profile.name) for t in other_tasks(fold)]
+    return [load_spotq(t, profile.name, seed=policy_seed) for t in other_tasks(fold)]
 
 
 def _place_dilation(task: str):
@@ -29,12 +29,12 @@ def _place_dilation(task: str):
 
 
 def _ssr(mode: str):
-    def build(fold: str, profile: Profile, env_cfg: EnvCfg, **opts):
+    def build(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int = 0, **opts):
         from ssr.demos import load_demos
         from ssr.policy import SSRPolicy
 
         demos = load_demos(fold, profile.name, profile.eval.n_demos)
-        policy = SSRPolicy(load_embedders(fold, profile), demos, mode, _place_dilation(fold),
+        policy = SSRPolicy(load_embedders(fold, profile, policy_seed), demos, mode, _place_dilation(fold),
                            profile.world.n_rotations, profile.world.heightmap_px, **opts)
         policy.train_steps = 0  # no training on the test task (the paper's convention)
         policy.annotated_actions = sum(d.annotated_actions for d in demos)
@@ -42,29 +42,29 @@ def _ssr(mode: str):
     return build
 
 
-def _spot_q(fold: str, profile: Profile, env_cfg: EnvCfg, **opts):
+def _spot_q(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int = 0, **opts):
     from ssr.spotq.policy import SpotQPolicy, load_spotq
 
-    emb = load_spotq(fold, profile.name)
+    emb = load_spotq(fold, profile.name, seed=policy_seed)
     policy = SpotQPolicy(emb, _place_dilation(fold))
     policy.train_steps = int(emb.train_steps)
     policy.annotated_actions = int(emb.annotated_actions)
     return policy
 
 
-def _transporter(fold: str, profile: Profile, env_cfg: EnvCfg, **opts):
+def _transporter(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int = 0, **opts):
     from baselines.transporter.agent import build_transporter
 
-    return build_transporter(fold, profile, **opts)
+    return build_transporter(fold, profile, seed=policy_seed, **opts)
 
 
-def _oracle(fold: str, profile: Profile, env_cfg: EnvCfg, **opts):
+def _oracle(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int = 0, **opts):
     from baselines.scripted import OraclePolicy
 
     return OraclePolicy(fold)
 
 
-def _random(fold: str, profile: Profile, env_cfg: EnvCfg, **opts):
+def _random(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int = 0, **opts):
     from baselines.scripted import RandomPolicy
 
     return RandomPolicy(profile)
@@ -86,12 +86,14 @@ def check_method(name: str) -> str:
     return name
 
 
-def build_method(name: str, fold: str, profile: Profile, env_cfg: EnvCfg | None = None, **opts):
-    """Build a policy for ``fold`` (the held-out test task). Missing checkpoints/demos raise with the
-    command that makes them."""
+def build_method(name: str, fold: str, profile: Profile, env_cfg: EnvCfg | None = None, policy_seed: int = 0,
+                 **opts):
+    """Build a policy for ``fold`` (the held-out test task). ``policy_seed`` picks the training seed of
+    every learned checkpoint the method uses. Missing checkpoints/demos raise with the command that
+    makes them."""
     check_method(name)
     check_task(fold)
-    return METHODS[name](fold, profile, env_cfg or EnvCfg(), **opts)
+    return METHODS[name](fold, profile, env_cfg or EnvCfg(), policy_seed=int(policy_seed), **opts)
 
 
 __all__ = ["METHODS", "TASKS", "build_method", "check_method", "load_embedders", "other_tasks"]

@@ -50,10 +50,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
         raise SystemExit(msg + (" (or task=all)" if msg.startswith("unknown task") else "")) from None
     results = []
     for task in tasks:
-        meta = pretrain(task, profile, run_dir=Path(REPO / opts["run_dir"]) / profile.name / task,
+        meta = pretrain(task, profile, run_dir=Path(REPO / opts["run_dir"]) / profile.name / task / f"s{int(opts['seed'])}",
                         checkpoint_dir=REPO / opts["checkpoint_dir"], device=opts["device"],
-                        progress_bar=bool(opts["progress_bar"]))
-        print(json.dumps({k: meta.get(k) for k in ("task", "profile", "actions", "train_steps", "success_rate",
+                        progress_bar=bool(opts["progress_bar"]), seed=int(opts["seed"]))
+        print(json.dumps({k: meta.get(k) for k in ("task", "profile", "seed", "actions", "train_steps", "success_rate",
                                                    "success_rate_n", "wall_time_s", "sha256")}))
         results.append(meta)
     return results

@@ -45,8 +45,8 @@ def test_short_run_ships_checkpoint_and_sidecar(tmp_path):
     prof = smoke(train_actions=7)
     meta = SpotQTrainer("stack", prof, run_dir=tmp_path / "run", checkpoint_dir=tmp_path / "ck",
                         progress_bar=False).run()
-    assert (tmp_path / "ck" / "smoke" / "spotq-stack.pt").exists()
-    side = json.loads((tmp_path / "ck" / "smoke" / "spotq-stack.json").read_text())
+    assert (tmp_path / "ck" / "smoke" / "spotq-stack-s0.pt").exists()
+    side = json.loads((tmp_path / "ck" / "smoke" / "spotq-stack-s0.json").read_text())
     assert side["sha256"] == meta["sha256"] and len(side["sha256"]) == 64
     assert side["actions"] == side["annotated_actions"] == 7
     assert side["train_steps"] >= 7  # one two-step backprop per action, plus replays
@@ -122,7 +122,7 @@ def test_cli(tmp_path, capsys):
         pretrain_main(["tsk=stack"])
     out = pretrain_main(["task=unstack", "profile=smoke", "spotq.train_actions=3", f"run_dir={tmp_path}/r",
                          f"checkpoint_dir={tmp_path}/c", "progress_bar=false"])
-    assert out[0]["actions"] == 3 and (tmp_path / "c" / "smoke" / "spotq-unstack.pt").exists()
+    assert out[0]["actions"] == 3 and (tmp_path / "c" / "smoke" / "spotq-unstack-s0.pt").exists()
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["task"] == "unstack"
 
 
@@ -139,7 +139,7 @@ def test_ships_the_better_validated_snapshot(tmp_path, monkeypatch):
     meta = trainer.run()
     assert calls == [3, 6]
     assert meta["selected"] == "snapshot@3" and meta["success_rate"] == 1.0 and meta["final_success_rate"] == 0.0
-    shipped = torch.load(tmp_path / "ck" / "smoke" / "spotq-stack.pt", weights_only=True)["state_dict"]
+    shipped = torch.load(tmp_path / "ck" / "smoke" / "spotq-stack-s0.pt", weights_only=True)["state_dict"]
     snap = trainer.best["state_dict"]
     assert all(torch.equal(shipped[k], snap[k]) for k in snap)
     final = trainer.net.state_dict()

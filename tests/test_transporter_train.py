@@ -206,10 +206,10 @@ def fake_demo_module(monkeypatch):
 def test_cli_trains_resumes_and_writes_the_checkpoint(tmp_path, fake_demo_module):
     res = main(["fold=row", "profile=smoke", "steps=2"], root=tmp_path)
     assert fake_demo_module == [("row", "smoke", 2)]
-    ckpt = tmp_path / "checkpoints" / "smoke" / "transporter-row.pt"
+    ckpt = tmp_path / "checkpoints" / "smoke" / "transporter-row-s0.pt"
     _, side = load_checkpoint(ckpt)
     assert res.steps == 2 and side["train_steps"] == 2 and side["annotated_actions"] == 12 and side["tasks"] == ["row"]
-    assert (tmp_path / "runs" / "transporter" / "smoke" / "row" / "resume.pt").exists()
+    assert (tmp_path / "runs" / "transporter" / "smoke" / "row" / "s0" / "resume.pt").exists()
     assert main(["fold=row", "profile=smoke", "steps=3"], root=tmp_path).steps == 3
     assert load_checkpoint(ckpt)[1]["train_steps"] == 3
 
@@ -222,7 +222,7 @@ def test_cli_sigterm_saves_the_resume_state(tmp_path, fake_demo_module):
     finally:
         timer.cancel()
     assert not res.completed and 0 < res.steps < 100000
-    st = torch.load(tmp_path / "runs" / "transporter" / "smoke" / "stack" / "resume.pt", weights_only=True)
+    st = torch.load(tmp_path / "runs" / "transporter" / "smoke" / "stack" / "s0" / "resume.pt", weights_only=True)
     assert st["step"] == res.steps
-    assert not (tmp_path / "checkpoints" / "smoke" / "transporter-stack.pt").exists()
+    assert not (tmp_path / "checkpoints" / "smoke" / "transporter-stack-s0.pt").exists()
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL

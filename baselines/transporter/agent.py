@@ -22,12 +22,13 @@ from ssr.types import Action, Observation
 from baselines.transporter.network import FORMAT, TransporterModel, preprocess
 
 
-def train_command(fold: str, profile_name: str) -> str:
-    return f"python -m baselines.transporter.train fold={fold} profile={profile_name}"
+def train_command(fold: str, profile_name: str, seed: int = 0) -> str:
+    return f"python -m baselines.transporter.train fold={fold} profile={profile_name} seed={int(seed)}"
 
 
-def checkpoint_path(fold: str, profile_name: str) -> Path:
-    return REPO / "checkpoints" / profile_name / f"transporter-{fold}.pt"
+def checkpoint_path(fold: str, profile_name: str, seed: int = 0) -> Path:
+    """``checkpoints/<profile>/transporter-<fold>-s<seed>.pt`` (seed: the training seed)."""
+    return REPO / "checkpoints" / profile_name / f"transporter-{fold}-s{int(seed)}.pt"
 
 
 def load_model(path: str | os.PathLike, make_cmd: str | None = None) -> tuple[TransporterModel, dict]:
@@ -107,13 +108,13 @@ class TransporterPolicy:
         return action, decision
 
 
-def build_transporter(fold: str, profile: Profile | str, *, env=None, checkpoint: str | os.PathLike | None = None
-                      ) -> TransporterPolicy:
-    """The method builder: loads checkpoints/<profile.name>/transporter-<fold>.pt (or ``checkpoint``).
+def build_transporter(fold: str, profile: Profile | str, *, env=None, checkpoint: str | os.PathLike | None = None,
+                      seed: int = 0) -> TransporterPolicy:
+    """The method builder: loads checkpoints/<profile.name>/transporter-<fold>-s<seed>.pt (or ``checkpoint``).
 
     env is accepted for the registry's uniform call and unused (TransporterNet just sees observations)."""
     check_task(fold)
     profile = load_profile(profile) if isinstance(profile, str) else profile
-    cmd = train_command(fold, profile.name)
-    path = checkpoint_path(fold, profile.name) if checkpoint is None else Path(checkpoint)
+    cmd = train_command(fold, profile.name, seed)
+    path = checkpoint_path(fold, profile.name, seed) if checkpoint is None else Path(checkpoint)
     return TransporterPolicy(path, profile, make_cmd=cmd)

@@ -5,7 +5,7 @@
 A fold is the held-out test task; TransporterNet trains on that task's own demos. A resume state is
 written every profile.transporter.checkpoint_every_s under runs/transporter/<profile>/<fold>/ (and on
 SIGINT/SIGTERM); rerunning the same command continues from it, and a larger steps= extends it. At the
-end checkpoints/<profile>/transporter-<fold>.pt is written with a JSON sidecar (ssr.checkpoints).
+end checkpoints/<profile>/transporter-<fold>-s<seed>.pt is written with a JSON sidecar (ssr.checkpoints).
 """
 from __future__ import annotations
 
@@ -260,11 +260,12 @@ def main(argv: list[str] | None = None, root: str | os.PathLike = REPO) -> Train
         print(f"\nsignal {signum}: saving the resume state after this step", file=sys.stderr)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    run_dir = Path(root) / "runs" / "transporter" / profile.name / fold
-    ckpt = Path(root) / "checkpoints" / profile.name / f"transporter-{fold}.pt"
+    run_dir = Path(root) / "runs" / "transporter" / profile.name / fold / f"s{int(args.get('seed', 0))}"
+    seed = int(args.get("seed", 0))
+    ckpt = Path(root) / "checkpoints" / profile.name / f"transporter-{fold}-s{seed}.pt"
     try:
         res = train(demos, profile, steps=int(args["steps"]) if "steps" in args else None, run_dir=run_dir,
-                    checkpoint_path=ckpt, seed=int(args.get("seed", 0)), fresh=_truthy(args.get("fresh", "false")),
+                    checkpoint_path=ckpt, seed=seed, fresh=_truthy(args.get("fresh", "false")),
                     stop=lambda: flag["stop"])
     finally:
         for s, h in old.items():

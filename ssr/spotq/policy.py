@@ -2,7 +2,7 @@
 
 - ``SpotQEmbedder``: a QNetwork plus its provenance (name = the task it was trained on, sha256,
   train_steps, annotated_actions); ``embed`` gives the ASEs, ``q_maps`` the Q values.
-- ``load_spotq(task, profile_name)``: ``checkpoints/<profile>/spotq-<task>.pt`` (sha256-checked,
+- ``load_spotq(task, profile_name)``: ``checkpoints/<profile>/spotq-<task>-s<seed>.pt`` (sha256-checked,
   ``torch.load(weights_only=True)``), made by ``python -m ssr.pretrain task=<task> profile=<profile>``.
 - ``SpotQPolicy``: greedy masked argmax over all rotations (the test-task ceiling method).
 - ``evaluate_greedy``: greedy trial success on given seeds (checkpoint selection uses validation
@@ -27,13 +27,17 @@ CHECKPOINT_DIR = REPO / "checkpoints"
 FORMAT_VERSION = 1
 
 
-def checkpoint_path(task: str, profile_name: str, checkpoint_dir: str | Path | None = None) -> Path:
-    """``<checkpoint_dir>/<profile>/spotq-<task>.pt`` (checkpoint_dir defaults to the repo's)."""
-    return Path(checkpoint_dir or CHECKPOINT_DIR) / profile_name / f"spotq-{check_task(task)}.pt"
+def checkpoint_path(task: str, profile_name: str, checkpoint_dir: str | Path | None = None, seed: int = 0) -> Path:
+    """``<checkpoint_dir>/<profile>/spotq-<task>-s<seed>.pt`` (checkpoint_dir defaults to the repo's).
+
+    seed: the training seed (``python -m ssr.pretrain seed=k``); the sweep's ``policy_seed``."""
+    if int(seed) < 0:
+        raise ValueError(f"seed={seed}: training seeds are >= 0")
+    return Path(checkpoint_dir or CHECKPOINT_DIR) / profile_name / f"spotq-{check_task(task)}-s{int(seed)}.pt"
 
 
-def pretrain_command(task: str, profile_name: str) -> str:
-    return f"python -m ssr.pretrain task={task} profile={profile_name}"
+def pretrain_command(task: str, profile_name: str, seed: int = 0) -> str:
+    return f"python -m ssr.pretrain task={task} profile={profile_name} seed={int(seed)}"
 
 
 def masked_argmax(q_maps: torch.Tensor, mask: np.ndarray) -> tuple[int, int, int, float]:
@@ -113,14 +117,14 @@ def load_spotq_file(path: str | Path, make_cmd: Optional[str] = None, expect_wor
 
 
 def load_spotq(task: str, profile_name: str, checkpoint_dir: str | Path | None = None,
-               device: str = "cpu") -> SpotQEmbedder:
-    """The shipped SPOT-Q model of ``task`` for profile ``profile_name``.
+               device: str = "cpu", seed: int = 0) -> SpotQEmbedder:
+    """The shipped SPOT-Q model of ``task`` for profile ``profile_name`` and training seed ``seed``.
 
-    Raises CheckpointError naming ``python -m ssr.pretrain task=<task> profile=<profile>`` when
-    the file is missing, and refusing a file whose sha256 differs from its sidecar."""
+    Raises CheckpointError naming ``python -m ssr.pretrain task=<task> profile=<profile> seed=<k>``
+    when the file is missing, and refusing a file whose sha256 differs from its sidecar."""
     profile = load_profile(profile_name)
-    return load_spotq_file(checkpoint_path(task, profile_name, checkpoint_dir), pretrain_command(task, profile_name),
-                           expect_world=profile.world, device=device)
+    return load_spotq_file(checkpoint_path(task, profile_name, checkpoint_dir, seed),
+                           pretrain_command(task, profile_name, seed), expect_world=profile.world, device=device)
 
 
 def spotq_payload(net: QNetwork, task: str, profile: Profile, state_dict: Optional[dict] = None) -> dict:
@@ -143,10 +147,11 @@ class SpotQPolicy:
         self.trial_info: dict = {}
 
     @classmethod
-    def from_checkpoint(cls, task: str, profile_name: str, checkpoint_dir: str | Path | None = None) -> "SpotQPolicy":
+    def from_checkpoint(cls, task: str, profile_name: str, checkpoint_dir: str | Path | None = None,
+                        seed: int = 0) -> "SpotQPolicy":
         """The shipped policy of ``task`` with that task's place mask (the SPOT-Q ceiling method)."""
         from ssr.world.tasks import TASK_INFO
-        return cls(load_spotq(task, profile_name, checkpoint_dir), TASK_INFO[task].place_dilation_m)
+        return cls(load_spotq(task, profile_name, checkpoint_dir, seed=seed), TASK_INFO[task].place_dilation_m)
 
     def reset(self, trial_info: dict) -> None:
         self.trial_info = dict(trial_info)

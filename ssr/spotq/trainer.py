@@ -18,7 +18,7 @@ One training action:
    rewards of its actions become their replay labels and the world resets with the next
    training seed.
 
-Resume: ``runs/pretrain/<profile>/<task>/resume.pt`` is written every ``checkpoint_every_s``
+Resume: ``runs/pretrain/<profile>/<task>/s<seed>/resume.pt`` is written every ``checkpoint_every_s``
 and at the end (network, optimiser, replay, RNG states, counters, learning curve); re-running
 the same command continues from it. The trial cut by a kill cannot be restored (the physics
 state is not saved): its actions stay counted, it is closed as a partial trial and training
@@ -26,7 +26,7 @@ goes on with the next seed.
 
 At the end the final weights (and, with ``eval_every_actions``, the best validated snapshot)
 are scored by greedy success on validation seeds (never test seeds) and the choice is written
-to ``checkpoints/<profile>/spotq-<task>.pt`` with its sidecar.
+to ``checkpoints/<profile>/spotq-<task>-s<seed>.pt`` with its sidecar.
 """
 from __future__ import annotations
 
@@ -76,8 +76,13 @@ def epsilon(t: int, decay: float) -> float:
     return max(EPS_START * decay ** t, EPS_MIN)
 
 
-def train_seed(task: str, trial: int) -> int:
-    return TRAIN_SEED_BASE * (TASKS.index(check_task(task)) + 1) + int(trial)
+SEED_STRIDE = 100_000_000        # training scenes of seed k are shifted by k * SEED_STRIDE
+
+
+def train_seed(task: str, trial: int, seed: int = 0) -> int:
+    """Scene seed of training trial ``trial`` of run seed ``seed``: disjoint across tasks and seeds,
+    and from the test (1e5 + ...), validation (5e5 + ...) and demo (9e5 + ...) seeds."""
+    return SEED_STRIDE * int(seed) + TRAIN_SEED_BASE * (TASKS.index(check_task(task)) + 1) + int(trial)
 
 
 def val_seeds(task: str, profile: Profile) -> list[int]:
@@ -85,9 +90,10 @@ def val_seeds(task: str, profile: Profile) -> list[int]:
     return [base + i for i in range(profile.spotq.eval_trials)]
 
 
-def run_seed(task: str, profile_name: str) -> int:
-    """Seed of numpy / torch / python RNGs for one (profile, task) run."""
-    return zlib.crc32(f"spotq/{profile_name}/{task}".encode())
+def run_seed(task: str, profile_name: str, seed: int = 0) -> int:
+    """Seed of numpy / torch / python RNGs (network init, exploration) for one (profile, task, seed)
+    run. Seed 0 keeps the pre-seed value so old runs stay reproducible."""
+    return zlib.crc32(f"spotq/{profile_name}/{task}".encode() + (f"/s{int(seed)}".encode() if seed else b""))
 
 
 def default_world_factory(task: str, profile: Profile):
@@ -135,27 +141,32 @@ class TrialLog:
 class SpotQTrainer:
     """Train (or resume) one task's SPOT-Q policy and ship its checkpoint.
 
-    run_dir: resume state and learning curve (default ``runs/pretrain/<profile>/<task>``).
+    run_dir: resume state and learning curve (default ``runs/pretrain/<profile>/<task>/s<seed>``).
+    seed: the training seed: network initialisation, exploration and training scenes (validation
+    and test scenes are the same for every seed).
     checkpoint_dir: root of shipped checkpoints (default the repo's ``checkpoints``).
     world_factory(task, profile) -> a BlockWorld-like object (tests may pass their own).
     """
 
     def __init__(self, task: str, profile: Profile, run_dir: str | Path | None = None,
                  checkpoint_dir: str | Path | None = None, device: str = "auto", progress_bar: bool = True,
-                 world_factory: Callable = default_world_factory):
+                 world_factory: Callable = default_world_factory, seed: int = 0):
         self.task = check_task(task)
+        if int(seed) < 0:
+            raise ValueError(f"seed={seed}: training seeds are >= 0")
+        self.seed = int(seed)
         self.profile = profile
         self.cfg = profile.spotq
         self.px, self.R = profile.world.heightmap_px, profile.world.n_rotations
         self.dilation = TASK_INFO[task].place_dilation_m
-        self.run_dir = Path(run_dir) if run_dir else RUN_ROOT / profile.name / task
+        self.run_dir = Path(run_dir) if run_dir else RUN_ROOT / profile.name / task / f"s{self.seed}"
         self.checkpoint_dir = checkpoint_dir
         self.progress_bar = progress_bar
         self.world_factory = world_factory
         self.device = torch.device("cuda" if device == "auto" and torch.cuda.is_available()
                                    else ("cpu" if device == "auto" else device))
         torch.set_num_threads(max(1, int(self.cfg.threads)))
-        seed = run_seed(task, profile.name)
+        seed = run_seed(task, profile.name, self.seed)
         random.seed(seed)
         torch.manual_seed(seed)
         self.rng = np.random.default_rng(seed)
@@ -187,7 +198,7 @@ class SpotQTrainer:
 
     @property
     def shipped_path(self) -> Path:
-        return checkpoint_path(self.task, self.profile.name, self.checkpoint_dir)
+        return checkpoint_path(self.task, self.profile.name, self.checkpoint_dir, self.seed)
 
     def _train_world_profile(self) -> Profile:
         return replace(self.profile, world=replace(self.profile.world, max_trial_actions=self.cfg.trial_actions))
@@ -316,7 +327,7 @@ class SpotQTrainer:
         for attempt in range(max_skips + 1):
             index = self.c.trials_started
             self.c.trials_started += 1
-            self.trial = TrialLog(index=index, seed=train_seed(self.task, index))
+            self.trial = TrialLog(index=index, seed=train_seed(self.task, index, self.seed))
             try:
                 obs = world.reset(self.trial.seed)
                 break
@@ -405,7 +416,7 @@ class SpotQTrainer:
                                                                  self.net.state_dict().items()})
         seeds = val_seeds(self.task, self.profile)
         sidecar = {
-            "kind": "spotq", "task": self.task, "profile": self.profile.name,
+            "kind": "spotq", "task": self.task, "profile": self.profile.name, "seed": self.seed,
             "train_steps": self.c.train_steps, "annotated_actions": self.c.annotated_actions,
             "actions": self.c.actions, "trials": self.c.trials, "train_successes": self.c.successes,
             "partial_trials": self.c.partial_trials, "wall_time_s": round(self.c.wall_time_s, 2),
@@ -415,7 +426,7 @@ class SpotQTrainer:
             "grasp_success_rate": self.c.grasp_successes / max(1, self.c.grasps),
             "place_success_rate": self.c.place_successes / max(1, self.c.places),
             "n_parameters": self.net.n_parameters(), "config": asdict(self.profile),
-            "make_cmd": pretrain_command(self.task, self.profile.name), "commit": git_commit(),
+            "make_cmd": pretrain_command(self.task, self.profile.name, self.seed), "commit": git_commit(),
             "torch": torch.__version__,
         }
         return save_checkpoint(self.shipped_path, payload, sidecar)
@@ -428,7 +439,8 @@ class SpotQTrainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         t = self.trial
         state = {
-            "format": RESUME_FORMAT, "task": self.task, "profile": self.profile.name, "config": asdict(self.profile),
+            "format": RESUME_FORMAT, "task": self.task, "seed": self.seed, "profile": self.profile.name,
+            "config": asdict(self.profile),
             "net": self.net.state_dict(), "optim": self.opt.state_dict(), "replay": self.replay.state_dict(),
             "rng": {"numpy": self.rng.bit_generator.state, "torch": torch.get_rng_state(), "python": random.getstate()},
             "counters": asdict(self.c), "curve": self.curve, "best": self.best, "finished": self.finished,
@@ -472,8 +484,9 @@ class SpotQTrainer:
         return True
 
     def _check_compatible(self, state: dict) -> None:
-        if state.get("format") != RESUME_FORMAT or state.get("task") != self.task:
-            raise RuntimeError(f"{self.resume_path} is not a resume file of task {self.task}; delete it or use another run_dir")
+        if state.get("format") != RESUME_FORMAT or state.get("task") != self.task \
+                or int(state.get("seed", 0)) != self.seed:
+            raise RuntimeError(f"{self.resume_path} is not a resume file of task {self.task} seed {self.seed}; delete it or use another run_dir")
         old, new = state["config"], asdict(self.profile)
         diffs = []
         for section, value in new.items():

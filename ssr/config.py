@@ -23,6 +23,12 @@ class WorldCfg:
     solver_iterations: int = 50
     finger_force_n: float = 40.0
     max_trial_actions: int = 30
+    # Test-protocol switches (issue 9). The defaults are the original's protocol; the other values
+    # restore this harness's earlier, easier behaviour so its effect can be measured.
+    unstack_tower_yaw: str = "independent"  # "independent": each block its own yaw (original);
+                                            # "shared": one yaw per tower + 0.05 rad noise (old)
+    clean_test_starts: bool = False         # True: redraw until no block rests on/leans against
+                                            # another (old; the original filters demos only)
 
 
 @dataclass
@@ -65,6 +71,8 @@ class EvalCfg:
     seed_base: int = 100000         # test scenes use seed_base + 1000 * fold_index + trial
     demo_seed_base: int = 900000    # demo seeds never overlap test seeds
     val_seed_base: int = 500000     # checkpoint selection seeds, disjoint from both
+    no_change_limit: Optional[int] = 10   # end a trial as "no_change" after MORE than this many
+                                          # consecutive no-change actions (original); null = off
 
 
 @dataclass
@@ -122,6 +130,10 @@ def validate_profile(prof: Profile) -> None:
         raise ValueError(f"world.friction={w.friction}: must be in (0, 5]")
     if w.max_trial_actions < 1:
         raise ValueError("world.max_trial_actions must be >= 1")
+    if w.unstack_tower_yaw not in ("independent", "shared"):
+        raise ValueError(f"world.unstack_tower_yaw={w.unstack_tower_yaw!r}: valid: independent, shared")
+    if prof.eval.no_change_limit is not None and prof.eval.no_change_limit < 0:
+        raise ValueError(f"eval.no_change_limit={prof.eval.no_change_limit}: must be >= 0 or null (off)")
     if prof.spotq.trunk not in ("small", "densenet121"):
         raise ValueError(f"spotq.trunk={prof.spotq.trunk!r}: valid: small, densenet121")
     if prof.eval.trials < 1 or prof.eval.n_demos < 1:

@@ -20,9 +20,15 @@ Options (off by default, see ``reference/good_robot.md`` §6):
   are excluded only at the argmin. With smoothing, ``l2cd`` is the square root of the smoothed
   squared distance at ``a_l`` (the minimum of the map that was searched).
 
-Ties go to the lowest flat index (``torch.argmin`` returns the first minimum). The reference
-(:func:`f_corr_full`) and batched (:func:`f_corr_batched`) forms run the same per-pair code on
-the same (A, D) views, so they agree bit for bit.
+Determinism: distances are computed in float64, and every argmin runs on scores quantised to
+``SCORE_RTOL`` of the map's largest finite value (a squared-distance map) or to ``CCD_QUANTUM_M``
+(CCD scores, metres; the grid step is 7 mm on cpu, 2 mm on paper). Float32 ASEs that differ in the
+last bits between thread counts then give the same argmin, and only genuinely equal scores tie.
+Ties go to the lowest flat index (``torch.argmin`` returns the first minimum) within a map, and
+to the first pair in (policy, demo) order across pairs (:func:`select_pair`, ``tie_break="first"``,
+the original's ``np.argmin``); ``tie_break="l2cd"`` breaks exact CCD ties by the pairs' L2CD.
+The reference (:func:`f_corr_full`) and batched (:func:`f_corr_batched`) forms run the same
+per-pair code on the same (A, D) views, so they agree bit for bit.
 """
 from __future__ import annotations
 
@@ -36,6 +42,9 @@ import torch
 
 MODES = ("l2cd", "ccd")
 CCD_REFERENCES = ("demo_action", "test_match")
+TIE_BREAKS = ("first", "l2cd")
+SCORE_RTOL = 1e-9          # distance maps are compared after rounding to this fraction of their max
+CCD_QUANTUM_M = 1e-7       # CCD scores (metres) are compared after rounding to this
 
 ArrayLike = torch.Tensor | np.ndarray
 
@@ -72,13 +81,22 @@ class BatchedCorr:
 
 
 def sq_dists(H: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
-    """Squared L2 distance from one vector to every row: H (A, D), h (D,) -> (A,), H's dtype.
+    """Squared L2 distance from one vector to every row: H (A, D), h (D,) -> (A,) float64.
 
-    The one distance kernel behind both f_corr forms, so their arithmetic is identical.
+    The one distance kernel behind both f_corr forms, so their arithmetic is identical. float64
+    so that the sum over D does not depend on how many threads split it.
     """
-    diff = H - h
+    diff = H.to(torch.float64) - h.to(torch.float64)
     diff.mul_(diff)
     return diff.sum(dim=-1)
+
+
+def quantise(d: torch.Tensor) -> torch.Tensor:
+    """Round an (A,) float64 distance map to ``SCORE_RTOL`` of its largest finite value (inf
+    stays inf), so that last-bit noise between thread counts cannot change the argmin."""
+    finite = d[torch.isfinite(d)]
+    scale = float(finite.abs().max()) if finite.numel() else 1.0
+    return torch.round(d / (SCORE_RTOL * max(scale, 1e-300)))
 
 
 # ----------------------------------------------------------------------------- validation
@@ -168,7 +186,7 @@ def _argmin(d: torch.Tensor, valid: torch.Tensor | None, side: str) -> tuple[int
         d = d.masked_fill(~valid, math.inf)
     if bool(torch.isnan(d).any()):
         raise ValueError(f"NaN in the {side} distances: the ASEs contain NaN")
-    i = int(torch.argmin(d))
+    i = int(torch.argmin(quantise(d)))
     if valid is not None and not bool(valid[i]):
         raise ValueError(f"every valid {side} distance is infinite (ASE overflow)")
     return i, d[i]
@@ -271,15 +289,42 @@ def f_corr_batched(H_d: ArrayLike, a_d, H_l: ArrayLike, xy, mode: str, valid_d=N
     return BatchedCorr(a_l=a_l, a_rematch=a_rematch, **out)
 
 
-def select_pair(C) -> tuple[int, int]:
-    """Alg. 1 line 11: (m, n) = argmin of the (M, N) score matrix C.
+def select_pair(C, tie_break: str = "first", secondary=None, quantum: float | None = None
+                ) -> tuple[int, int]:
+    """Alg. 1 line 11: (m, n) = argmin of the (M, N) score matrix C. See :func:`select_pair_ties`."""
+    m, n, _ = select_pair_ties(C, tie_break, secondary, quantum)
+    return m, n
 
-    Ties go to the first pair in row-major (policy, then demo) order. NaN raises ValueError.
+
+def select_pair_ties(C, tie_break: str = "first", secondary=None, quantum: float | None = None
+                     ) -> tuple[int, int, int]:
+    """(m, n, n_tied): the best pair of the (M, N) score matrix C and how many pairs tie at its min.
+
+    Scores are compared after rounding to ``quantum`` (default: ``SCORE_RTOL`` of the largest
+    score). tie_break "first": the first tied pair in row-major (policy, then demo) order (the
+    original's np.argmin); "l2cd": the tied pair with the smallest ``secondary`` (M, N) score
+    (the pairs' L2CD), then the first. NaN raises ValueError.
     """
     C = np.asarray(C, dtype=np.float64)
     if C.ndim != 2 or C.size == 0:
         raise ValueError(f"C must be a non-empty (M, N) matrix, got shape {C.shape}")
     if np.isnan(C).any():
         raise ValueError("C contains NaN")
-    m, n = divmod(int(np.argmin(C)), C.shape[1])
-    return m, n
+    if tie_break not in TIE_BREAKS:
+        raise ValueError(f"unknown tie_break {tie_break!r}; valid: {', '.join(TIE_BREAKS)}")
+    if quantum is None:
+        finite = C[np.isfinite(C)]
+        quantum = SCORE_RTOL * max(float(np.abs(finite).max()) if finite.size else 1.0, 1e-300)
+    Cq = np.round(C / quantum).ravel()
+    tied = np.flatnonzero(Cq == Cq.min())
+    best = int(tied[0])
+    if tie_break == "l2cd" and len(tied) > 1:
+        if secondary is None:
+            raise ValueError('tie_break="l2cd" needs the secondary (M, N) L2CD matrix')
+        sec = np.asarray(secondary, dtype=np.float64).ravel()
+        if sec.shape != Cq.shape or np.isnan(sec[tied]).any():
+            raise ValueError(f"secondary must be a finite (M, N) = {C.shape} matrix")
+        sq = quantise(torch.from_numpy(sec[tied].copy())).numpy()
+        best = int(tied[int(np.argmin(sq))])
+    m, n = divmod(best, C.shape[1])
+    return m, n, int(len(tied))

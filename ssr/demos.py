@@ -83,7 +83,7 @@ def record_scripted(task: str, profile: Profile, seed: int, variant: str) -> Dem
     from ssr.world.env import BlockWorld
 
     with BlockWorld(task, profile) as world:
-        obs = world.reset(seed)
+        obs = world.reset(seed, clean=True)  # the original filters demo scenes only
         oracle = Oracle(world, variant, seed)
         demo = Demo(task, seed, variant)
         for k in range(2 * PAIRS):
@@ -190,7 +190,7 @@ class ClickRecorder:
         from ssr.world.env import BlockWorld
 
         self.world = BlockWorld(task, profile)
-        self.obs = self.world.reset(seed)
+        self.obs = self.world.reset(seed, clean=True)  # demo scenes start clean (touch.py)
         self.demo = Demo(task, seed, "clicked", source="clicked")
         self.rot = 0
         self.done = False

@@ -8,8 +8,13 @@ Per step, with M embedding functions and the N demos that have a step for the cu
    with ``cache_dir``, on disk. ``literal=True`` is Alg. 1 as written: the live frame embedded
    once per PDP and the demo ASEs recomputed on every call (for benchmarking; same result).
 2. Correspond: :func:`ssr.correspond.f_corr_batched` over all PDPs (L2CD or CCD).
-3. Select: the PDP with the smallest delta (ties: first pair, policy then demo order) and act
-   on its live match.
+3. Select: the PDP with the smallest delta (ties: first pair, policy then demo order, or with
+   ``tie_break="l2cd"`` the tied pair with the smallest L2CD) and act on its live match. The
+   decision record counts the pairs tied at the minimum (``n_tied``).
+
+Masks: like the original code (``reference/good_robot.md`` §6), the test task's SPOT-Q action
+masks restrict both the live match and the demo re-match; Alg. 1/2 do not mention them.
+``masks=False`` is the ablation that lets every action take part.
 
 Progress is clipped to 1..3: demos hold steps for progress 1..3 only, because progress 4
 means the task is complete and the trial ends before another action is asked for.
@@ -26,7 +31,7 @@ from typing import Callable, Protocol, Sequence
 import numpy as np
 import torch
 
-from ssr.correspond import MODES, CCD_REFERENCES, f_corr_batched, select_pair
+from ssr.correspond import CCD_QUANTUM_M, CCD_REFERENCES, MODES, TIE_BREAKS, f_corr_batched, select_pair_ties
 from ssr.types import Action, Observation
 from ssr.world.geometry import action_xy, pixel_to_world, unflat_index
 
@@ -88,12 +93,15 @@ class SSRPolicy:
     place-mask dilation (None = no place mask), passed to the mask function. n_rotations, px:
     the action grid (A = n_rotations * px * px). mask_fn: ``(height (px, px) float32 m,
     primitive, place_dilation_m, px) -> (px, px) bool``; default ``ssr.spotq.masks.action_mask``.
+    masks: apply the masks to live and demo maps (the original's behaviour); False = ablation.
+    tie_break: "first" (the original's argmin order) or "l2cd" (exact CCD ties broken by L2CD).
     """
 
     def __init__(self, embedders: Sequence[Embedder], demos: Sequence[DemoLike], mode: str,
                  place_dilation_m: float | None, n_rotations: int, px: int, *, literal: bool = False,
                  cache_dir: str | os.PathLike | None = None, ccd_reference: str = "demo_action",
-                 smooth_sigma_px: float = 0.0, mask_fn: MaskFn | None = None):
+                 smooth_sigma_px: float = 0.0, mask_fn: MaskFn | None = None, masks: bool = True,
+                 tie_break: str = "first"):
         if not embedders:
             raise ValueError("SSRPolicy needs at least one embedder")
         if not demos:
@@ -102,6 +110,10 @@ class SSRPolicy:
             raise ValueError(f"unknown mode {mode!r}; valid: {', '.join(MODES)}")
         if ccd_reference not in CCD_REFERENCES:
             raise ValueError(f"unknown ccd_reference {ccd_reference!r}; valid: {', '.join(CCD_REFERENCES)}")
+        if tie_break not in TIE_BREAKS:
+            raise ValueError(f"unknown tie_break {tie_break!r}; valid: {', '.join(TIE_BREAKS)}")
+        if not isinstance(masks, bool):
+            raise TypeError(f"masks must be true or false, got {masks!r}")
         if n_rotations < 1 or px < 1:
             raise ValueError(f"n_rotations={n_rotations} and px={px} must be >= 1")
         for e in embedders:
@@ -123,6 +135,8 @@ class SSRPolicy:
         self.ccd_reference = ccd_reference
         self.smooth_sigma_px = float(smooth_sigma_px)
         self.mask_fn = mask_fn
+        self.masks = masks
+        self.tie_break = tie_break
         self.xy = action_xy(self.R, self.px)          # (A, 2) metres
         self._ase_cache: dict[tuple[int, int, int, str], torch.Tensor] = {}   # (m, n, p, prim) -> (A, D)
         self._mask_cache: dict[tuple[int, int, str], np.ndarray] = {}         # (n, p, prim) -> (A,)
@@ -139,7 +153,10 @@ class SSRPolicy:
 
     # ------------------------------------------------------------------------- helpers
     def _mask(self, height: np.ndarray, primitive: str, where: str) -> np.ndarray | None:
-        """(px, px) height -> (A,) bool mask broadcast over rotations; None if it masks everything."""
+        """(px, px) height -> (A,) bool mask broadcast over rotations; None if it masks everything
+        or masks are off."""
+        if not self.masks:
+            return None
         mk = np.asarray(self.mask_fn(np.asarray(height, dtype=np.float32), primitive, self.place_dilation_m, self.px))
         if mk.shape != (self.px, self.px) or mk.dtype != np.bool_:
             raise ValueError(f"mask_fn returned {mk.dtype} {mk.shape} for the {where} frame; "
@@ -239,13 +256,14 @@ class SSRPolicy:
         a_d = np.array([self._demo_action(n, s, primitive) for n, s in steps], dtype=np.int64)
         notes = []
         valid_l = self._mask(obs.height, primitive, "live")
-        if valid_l is None:
+        if valid_l is None and self.masks:
             notes.append("live mask empty: all actions allowed")
         valid_d = []
         for n, s in steps:
             mk = self._demo_mask(n, s, p, primitive)
             if mk is None:
-                notes.append(f"demo {n} mask empty: all actions allowed")
+                if self.masks:
+                    notes.append(f"demo {n} mask empty: all actions allowed")
                 mk = np.ones(self.A, dtype=bool)
             valid_d.append(mk)
         valid_d = np.stack(valid_d)                                   # (N, A)
@@ -265,19 +283,20 @@ class SSRPolicy:
                                 ccd_reference=self.ccd_reference, smooth_sigma_px=self.smooth_sigma_px,
                                 grid=(self.R, self.px, self.px)) for m in range(len(self.embedders))]
         res = {k: np.concatenate([getattr(r, k) for r in parts]) for k in ("a_l", "a_rematch", "l2cd", "ccd", "delta")}
-        m_best, n_best = select_pair(res["delta"])
+        m_best, n_best, n_tied = select_pair_ties(res["delta"], self.tie_break, res["l2cd"],
+                                                  CCD_QUANTUM_M if self.mode == "ccd" else None)
         t3 = time.perf_counter()
 
         a_l = int(res["a_l"][m_best, n_best])
         action = Action(primitive, *unflat_index(a_l, self.px)).validate(self.R, self.px)
-        decision = self._record(obs, p, primitive, steps, skipped, a_d, res, (m_best, n_best), notes, stats,
+        decision = self._record(obs, p, primitive, steps, skipped, a_d, res, (m_best, n_best, n_tied), notes, stats,
                                 {"embed_live_s": t1 - t0, "embed_demo_s": t2 - t1, "match_s": t3 - t2})
         self.step_count += 1
         return action, decision
 
     def _record(self, obs, p, primitive, steps, skipped, a_d, res, best, notes, stats, timings) -> dict:
         M, N = res["delta"].shape
-        m_best, n_best = best
+        m_best, n_best, n_tied = best
         pairs = []
 
         def px_of(i) -> list[int]:
@@ -302,13 +321,14 @@ class SSRPolicy:
             "demos": [int(self.demos[n].seed) for n, _ in steps],
             "skipped_demos": skipped,
             "C": res["delta"], "A": res["a_l"], "l2cd": res["l2cd"], "ccd": res["ccd"],
-            "chosen": m_best * N + n_best, "chosen_pair": [m_best, n_best],
+            "chosen": m_best * N + n_best, "chosen_pair": [m_best, n_best], "n_tied": n_tied,
             "a_d": self._coord(int(a_d[n_best])),
             "a_l": self._coord(int(res["a_l"][m_best, n_best])),
             "a_rematch": self._coord(int(res["a_rematch"][m_best, n_best])),
             "options": {"mode": self.mode, "ccd_reference": self.ccd_reference,
                         "smooth_sigma_px": self.smooth_sigma_px, "literal": self.literal,
-                        "place_dilation_m": self.place_dilation_m},
+                        "place_dilation_m": self.place_dilation_m, "masks": self.masks,
+                        "tie_break": self.tie_break},
             "notes": notes, "timings": timings,
             "cache_hits": stats["cache_hits"], "cache_disk_hits": stats["disk_hits"],
             "demo_embeds": stats["demo_embeds"], "pairs": pairs,

@@ -59,7 +59,8 @@ def run_trial(method: str, policy, fold: str, trial: int, profile: Profile, env_
         obs = world.reset(seed)
         policy.reset({"seed": seed, "trial": trial, "fold": fold, "world": world})
         meta = {"trial": {"method": method, "fold": fold, "task": fold, "env": env_cfg.name, "trial": trial,
-                          "seed": seed, "profile": profile.name, "initial_poses": world.block_poses().tolist()},
+                          "seed": seed, "profile": profile.name, "initial_poses": world.block_poses().tolist(),
+                          "redraws": world.redraws},
                 "config": config or {"profile": asdict(profile), "env": asdict(env_cfg)},
                 "provenance": {"checkpoints": checkpoint_hashes(policy)}}
         progress = [obs.progress]
@@ -79,6 +80,7 @@ def run_trial(method: str, policy, fold: str, trial: int, profile: Profile, env_
                                     "progress_before": prev, "progress_after": res.progress,
                                     "grasp_success": res.grasp_success, "place_success": res.place_success,
                                     "reversal": res.reversal, "transition": res.transition,
+                                    "changed": res.changed, "no_change_run": res.no_change_run,
                                     "end_reason": res.end_reason,
                                     "timings": {"decision_s": t_decide, **res.timings}})
                 obs, step = res.obs, step + 1
@@ -91,6 +93,7 @@ def run_trial(method: str, policy, fold: str, trial: int, profile: Profile, env_
                        "train_steps": int(getattr(policy, "train_steps", 0)),
                        "annotated_actions": int(getattr(policy, "annotated_actions", 0)),
                        "initial_progress": progress[0], "end_reason": res.end_reason,
+                       "redraws": world.redraws,
                        "profile": profile.name, "wall_s": time.perf_counter() - t_start,
                        "path": str(trial_path("", method, fold, trial, env_cfg.name))}
             rec.log_summary(summary)

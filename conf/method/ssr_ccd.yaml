@@ -5,3 +5,5 @@ options:
   ccd_reference: demo_action   # paper; "test_match" is the original code's variant (good_robot.md §6)
   smooth_sigma_px: 0.0         # >0: Gaussian smoothing of the distance maps (the original used 3 px at 2 mm)
   cache_dir: null              # optional on-disk cache of demo ASEs
+  masks: true                  # the test task's SPOT-Q masks on live and demo maps (original code); false = ablation
+  tie_break: first             # exact score ties: "first" pair (original argmin order) or "l2cd"

@@ -7,12 +7,12 @@ world:
 spotq:
   trunk: small
   trunk_width: 32
-  train_actions: 5000   # the shipped policies: ~70 min per task with all four training at once on
-                        # 2 cores (~1.2 actions/s each; 4.9/s alone on one core); learning curves
-                        # beside the checkpoints still rise at 5k for row and vertical_square
-  eval_trials: 20       # validation seeds for the shipped checkpoint's success_rate (not test seeds)
+  train_actions: 10000  # the shipped policies: the 5k-action policies' learning curves were still rising
+                        # for row and vertical_square; ~30 min per task alone on one core
+  eval_trials: 20       # validation seeds for the snapshot choice and the sidecar's success_rate (not test seeds)
+  eval_every_actions: 2000  # validate every 2k actions; the best snapshot is shipped (choose_testing_snapshot)
   threads: 1            # train two to four tasks in parallel rather than one with 2 threads
-  explore_decay: 0.9992 # epsilon reaches its 0.01 floor near 5k actions (paper: 0.9996 over 20k)
+  explore_decay: 0.9996 # the original's rate: epsilon reaches its 0.01 floor near 9.8k actions
   optimizer: adam       # paper: SGD 1e-4, momentum 0.9, over 40k actions; with 8x fewer actions we use
                         # Adam at the same lr (an SGD-vs-Adam comparison at this budget is not yet measured)
   lr: 1.0e-4

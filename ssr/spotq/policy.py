@@ -112,7 +112,8 @@ def load_spotq_file(path: str | Path, make_cmd: Optional[str] = None, expect_wor
         net.load_state_dict(state, strict=True)
     except RuntimeError as e:
         raise CheckpointError(f"checkpoint {path} does not match the SPOT-Q network ({e})") from e
-    return SpotQEmbedder(net.to(device), task, meta.get("sha256"), meta.get("train_steps", 0),
+    # channels_last: measured 10-25 % faster convolutions on one CPU core (python -m ssr.bench spotq)
+    return SpotQEmbedder(net.to(device, memory_format=torch.channels_last), task, meta.get("sha256"), meta.get("train_steps", 0),
                          meta.get("annotated_actions", 0), meta)
 
 

@@ -11,14 +11,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ssr.world.change import CHANGE_FRACTION, CHANGE_MAX_M, CHANGE_MIN_M, change_detected  # noqa: F401 (re-export)
 from ssr.world.geometry import PRIMITIVES
 from ssr.world.tasks import classify_transition
 
 BASE_REWARD = {"grasp": 1.0, "place": 1.0}
-# Change detection (original ``detect_changes``): more than 300 of 224 x 224 heightmap pixels
-# changed by 0.01..0.3 m. Kept as the same fraction of the map at other resolutions.
-CHANGE_MIN_M, CHANGE_MAX_M = 0.01, 0.3
-CHANGE_FRACTION = 300 / 224 ** 2
 
 
 @dataclass(frozen=True)
@@ -59,13 +56,6 @@ def action_outcome(task: str, primitive: str, progress_before: int, progress_aft
     success = success and not reversal
     reward = BASE_REWARD[primitive] * progress_after if success else 0.0
     return Outcome(float(reward), bool(success), reversal)
-
-
-def change_detected(height_before: np.ndarray, height_after: np.ndarray) -> bool:
-    """True when enough of the (px, px) heightmap (metres) changed by 0.01..0.3 m."""
-    diff = np.abs(np.asarray(height_after, np.float32) - np.asarray(height_before, np.float32))
-    changed = np.count_nonzero((diff > CHANGE_MIN_M) & (diff < CHANGE_MAX_M))
-    return changed > CHANGE_FRACTION * diff.size
 
 
 def masked_max(q_maps: torch.Tensor | np.ndarray, mask: np.ndarray) -> float:

@@ -2,8 +2,10 @@
 
 One training action:
 1. Q maps of the observation (all rotations, the primitive the gripper state implies).
-2. epsilon-greedy over the SPOT-Q mask: with probability eps = max(0.5 decay^t, 0.01) a
-   uniformly random allowed (rot, row, col), else the masked argmax.
+2. Exploration as the original (``--random_actions``): with probability eps = max(0.5 decay^t,
+   0.01) the step explores, and an exploring step takes a uniformly random allowed
+   (rot, row, col) half the time (so random actions come at rate eps / 2); every other step
+   takes the masked argmax.
 3. Step the world; the scripted observer's progress gives the SPOT progress reward.
 4. Two-step label y = r + gamma * max(masked Q of the next observation's primitive); the
    future term is 0 when the action failed and nothing changed, and on a trial-ending failure
@@ -24,8 +26,11 @@ the same command continues from it. The trial cut by a kill cannot be restored (
 state is not saved): its actions stay counted, it is closed as a partial trial and training
 goes on with the next seed.
 
-At the end the final weights (and, with ``eval_every_actions``, the best validated snapshot)
-are scored by greedy success on validation seeds (never test seeds) and the choice is written
+Every ``eval_every_actions`` actions the weights are scored by greedy success on validation
+seeds (never test seeds); at the end the final weights are scored too, and the best of them is
+shipped, ranked as the original's ``choose_testing_snapshot`` ranks snapshots: trial success
+first, then action efficiency (fewer validation actions); ties go to the later snapshot. Each
+validation is also written to the learning curve (``val_success``). The choice is written
 to ``checkpoints/<profile>/spotq-<task>-s<seed>.pt`` with its sidecar.
 """
 from __future__ import annotations
@@ -68,7 +73,8 @@ RESUME_FORMAT = 1
 RESUMABLE_CHANGES = {"spotq": {"train_actions", "checkpoint_every_s", "eval_trials", "eval_every_actions", "threads"},
                      "eval": {"trials", "n_demos", "seed_base", "demo_seed_base"}, "transporter": None}
 CURVE_FIELDS = ("trial", "seed", "actions", "trial_actions", "success", "end_reason", "max_progress",
-                "grasp_rate", "place_rate", "epsilon", "train_steps", "wall_time_s")
+                "grasp_rate", "place_rate", "epsilon", "train_steps", "wall_time_s", "val_success")
+RANDOM_WHEN_EXPLORING = 0.5       # original: an exploring step is a random unmasked action half the time
 
 
 def epsilon(t: int, decay: float) -> float:
@@ -170,7 +176,8 @@ class SpotQTrainer:
         random.seed(seed)
         torch.manual_seed(seed)
         self.rng = np.random.default_rng(seed)
-        self.net = QNetwork(profile.world, self.cfg).to(self.device)
+        # channels_last: measured 10-25 % faster convolutions on one CPU core (python -m ssr.bench spotq)
+        self.net = QNetwork(profile.world, self.cfg).to(self.device, memory_format=torch.channels_last)
         self.opt = self._optimizer()
         capacity = max(1, min(self.cfg.train_actions, REPLAY_BUDGET_BYTES // ReplayBuffer.entry_bytes(self.px)))
         self.replay = ReplayBuffer(self.px, capacity, use_trial_reward=True)
@@ -178,6 +185,7 @@ class SpotQTrainer:
         self.trial = TrialLog()
         self.curve: list[dict] = []
         self.best: Optional[dict] = None      # best validated snapshot {"actions", "success_rate", "n", "state_dict"}
+        self.validations: list[dict] = []     # every validation: {"actions", "success_rate", "val_actions"}
         self.finished = False
         self._recent_trials: deque = deque(maxlen=20)
         self._recent_grasps: deque = deque(maxlen=100)
@@ -255,7 +263,8 @@ class SpotQTrainer:
         prim = obs.primitive
         mask = action_mask(obs.height, prim, self.dilation, self.px)
         eps = epsilon(self.c.actions, self.cfg.explore_decay)
-        if self.rng.random() < eps:
+        explore = self.rng.random() < eps
+        if explore and self.rng.random() < RANDOM_WHEN_EXPLORING:
             rot = int(self.rng.integers(self.R))
             row, col = divmod(int(self.rng.choice(np.flatnonzero(mask))), self.px)
         else:
@@ -398,18 +407,33 @@ class SpotQTrainer:
             world.close()
             self.net.train()
 
+    @staticmethod
+    def _rank(result: dict) -> tuple:
+        """choose_testing_snapshot's order: higher trial success, then fewer actions (efficiency)."""
+        return (result["success_rate"], -result.get("val_actions", result["actions"]))
+
     def _snapshot_eval(self) -> None:
         result = self.validate()
-        if self.best is None or result["success_rate"] > self.best["success_rate"]:
-            self.best = {**result, "val_actions": result["actions"], "actions": self.c.actions,
-                         "train_steps": self.c.train_steps,
+        if self.curve:
+            self.curve[-1]["val_success"] = result["success_rate"]
+        candidate = {**result, "val_actions": result["actions"], "actions": self.c.actions,
+                     "train_steps": self.c.train_steps}
+        self.validations.append({"actions": self.c.actions, "success_rate": result["success_rate"],
+                                 "val_actions": result["actions"]})
+        if self.best is None or self._rank(candidate) >= self._rank(self.best):
+            self.best = {**candidate,
                          "state_dict": {k: v.detach().cpu().clone() for k, v in self.net.state_dict().items()}}
 
     def ship(self) -> dict:
         """Validate the final weights (and the best snapshot), write the chosen checkpoint."""
         final = self.validate()
+        self.validations.append({"actions": self.c.actions, "success_rate": final["success_rate"],
+                                 "val_actions": final["actions"], "final": True})
+        if self.curve:
+            self.curve[-1]["val_success"] = final["success_rate"]
+            write_curve_csv(self.run_dir / "learning_curve.csv", self.curve)
         chosen, state, selected = final, None, "final"
-        if self.best is not None and self.best["success_rate"] > final["success_rate"]:
+        if self.best is not None and self._rank(self.best) > self._rank({**final, "val_actions": final["actions"]}):
             chosen, state, selected = self.best, self.best["state_dict"], f"snapshot@{self.best['actions']}"
         payload = spotq_payload(self.net, self.task, self.profile,
                                 state if state is not None else {k: v.detach().cpu() for k, v in
@@ -423,6 +447,7 @@ class SpotQTrainer:
             "success_rate": chosen["success_rate"], "success_rate_n": chosen["n"],
             "success_rate_split": "validation", "val_seeds": [seeds[0], seeds[-1]] if seeds else [],
             "val_actions": final["actions"], "final_success_rate": final["success_rate"], "selected": selected,
+            "validations": self.validations,
             "grasp_success_rate": self.c.grasp_successes / max(1, self.c.grasps),
             "place_success_rate": self.c.place_successes / max(1, self.c.places),
             "n_parameters": self.net.n_parameters(), "config": asdict(self.profile),
@@ -444,6 +469,7 @@ class SpotQTrainer:
             "net": self.net.state_dict(), "optim": self.opt.state_dict(), "replay": self.replay.state_dict(),
             "rng": {"numpy": self.rng.bit_generator.state, "torch": torch.get_rng_state(), "python": random.getstate()},
             "counters": asdict(self.c), "curve": self.curve, "best": self.best, "finished": self.finished,
+            "validations": self.validations,
             "trial": {"index": t.index, "seed": t.seed, "slots": t.slots, "ids": t.ids, "rewards": t.rewards},
         }
         tmp = self.resume_path.with_name(self.resume_path.name + ".tmp")
@@ -473,6 +499,7 @@ class SpotQTrainer:
         self.c = Counters(**{k: v for k, v in state["counters"].items() if k in names})
         self.curve = list(state["curve"])
         self.best = state["best"]
+        self.validations = list(state.get("validations", []))
         self.finished = bool(state["finished"])
         tr = state["trial"]
         self.trial = TrialLog(index=tr["index"], seed=tr["seed"], slots=list(tr["slots"]), ids=list(tr["ids"]),
@@ -507,7 +534,7 @@ class SpotQTrainer:
 def write_curve_csv(path: Path, rows: list[dict]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=CURVE_FIELDS)
+        w = csv.DictWriter(f, fieldnames=CURVE_FIELDS, restval="")
         w.writeheader()
         w.writerows(rows)
     os.replace(tmp, path)

@@ -2,9 +2,18 @@
 
 A trial starts from ``reset(seed)``; the initial scene is a pure function of the seed (and the
 env perturbations), so every method sees the same scene for a given fold and trial index.
-A trial ends on success (progress 4), when the action budget runs out, when a block leaves the
-workspace, when the physics goes unstable, or (unstack only) when the stack topples. The last
-three are flagged in ``end_reason`` and are failures, never silently counted.
+A trial ends on success (progress 4), when the action budget runs out, after more than
+``eval.no_change_limit`` consecutive actions that changed nothing (the original's cut-off, with
+its depth-difference change test, ``ssr.world.change``), when a block leaves the workspace, when
+the physics goes unstable, or (unstack only) when the stack topples. All but success are
+failures, flagged in ``end_reason``, never silently counted.
+
+Initial scenes follow the original (``reference/good_robot.md`` §5): blocks dropped from 0.15 m
+with random roll, pitch and yaw, landing as they land (they may touch or rest on each other); a
+scene is redrawn only when it already starts at progress > 1 or a block rests outside the
+workspace, and ``redraws`` counts how often. Unstack towers give every block its own random yaw.
+``reset(seed, clean=True)`` (the demos' rule, the original's ``touch.py``) also redraws until no
+block rests on or leans against another; ``world.clean_test_starts`` applies that to every reset.
 """
 from __future__ import annotations
 
@@ -17,6 +26,7 @@ from ssr.config import EnvCfg, Profile, check_task
 from ssr.types import Action, Observation
 from ssr.world import tasks
 from ssr.world.camera import HeightmapCamera
+from ssr.world.change import change_detected
 from ssr.world.geometry import in_workspace
 from ssr.world.primitives import Gripper, action_pose
 from ssr.world.scene import BLOCK_COLORS, BlockSpec, Scene
@@ -26,7 +36,7 @@ INIT_MARGIN_M = 0.1       # initial blocks are dropped in the workspace shrunk b
 DROP_Z_M = 0.15
 MAX_INIT_TRIES = 60
 UNSTABLE_SPEED = 3.0      # m/s: a block this fast after settling means the solver blew up
-END_REASONS = ("success", "budget", "left_workspace", "unstable", "topple")
+END_REASONS = ("success", "budget", "no_change", "left_workspace", "unstable", "topple")
 
 
 class WorldError(RuntimeError):
@@ -45,6 +55,8 @@ class StepResult:
     end_reason: str | None
     transition: str = "ok"
     timings: dict = field(default_factory=dict)
+    changed: bool = True            # the original's change test (ssr.world.change) for this action
+    no_change_run: int = 0          # consecutive no-change actions so far
 
 
 class BlockWorld:
@@ -60,27 +72,32 @@ class BlockWorld:
         self.seed: int | None = None
 
     # ------------------------------------------------------------------ trial start
-    def reset(self, seed: int) -> Observation:
-        """Build the initial scene for ``seed`` and return the first observation."""
+    def reset(self, seed: int, clean: bool = False) -> Observation:
+        """Build the initial scene for ``seed`` and return the first observation.
+
+        clean: also redraw until no block rests on or leans against another (demo scenes)."""
         self.seed = int(seed)
+        clean = clean or self.cfg.clean_test_starts
         rng = np.random.default_rng([self.seed, 0])
         self.shift = Perturbation(self.env_cfg, np.random.default_rng([self.seed, 1]))
         specs = [BlockSpec(c, self.cfg.block_size_m + self.shift.block_size_delta(i),
                            self.cfg.friction * self.shift.friction_scale(i), self.cfg.block_mass_kg)
                  for i, c in enumerate(BLOCK_COLORS)]
         self.camera = HeightmapCamera(self.px, self.shift.camera_offset)
-        for _ in range(MAX_INIT_TRIES):
+        for tries in range(MAX_INIT_TRIES):
             self.scene.build(specs)
             self.gripper = Gripper(self.scene, self.cfg.finger_force_n, self.cfg.block_size_m)
             if self.task == "unstack":
                 self._init_stack(rng)
             else:
                 self._init_scatter(rng)
-            if self._valid_initial_state():
+            if self._valid_initial_state(clean):
                 break
         else:
             raise WorldError(f"no valid initial scene for task {self.task} seed {seed} in {MAX_INIT_TRIES} tries")
+        self.redraws = tries
         self.n_actions = 0
+        self.no_change_run = 0
         self.progress = self.current_progress()
         self.history: list[np.ndarray] = []
         self._obs = self._render()
@@ -96,24 +113,30 @@ class BlockWorld:
         self.scene.settle(3.0)
 
     def _init_stack(self, rng: np.random.Generator) -> None:
+        """A 4-block tower at one random (x, y), blocks in random order, zero roll and pitch; each
+        block its own uniform yaw (original), or one tower yaw + N(0, 0.05 rad) (``shared``)."""
         lo, hi = -0.224 + INIT_MARGIN_M, 0.224 - INIT_MARGIN_M
         xy = rng.uniform(lo, hi, size=2)
         yaw = rng.uniform(-np.pi, np.pi)
+        shared = self.cfg.unstack_tower_yaw == "shared"
         z = 0.0
         for k, i in enumerate(rng.permutation(len(self.scene.block_ids))):
             size = self.scene.block_specs[i].size
-            orn = self.scene.p.getQuaternionFromEuler([0, 0, yaw + rng.normal(0, 0.05)])
+            block_yaw = yaw + rng.normal(0, 0.05) if shared else rng.uniform(-np.pi, np.pi)
+            orn = self.scene.p.getQuaternionFromEuler([0, 0, block_yaw])
             self.scene.set_block_pose(int(i), [xy[0], xy[1], z + size / 2 + 0.0005], orn)
             z += size + 0.001
         self.scene.settle(2.0)
 
-    def _valid_initial_state(self) -> bool:
+    def _valid_initial_state(self, clean: bool) -> bool:
+        """Original rule: every block inside the workspace and progress 1 at the start. ``clean``
+        (demos) also rejects a block resting on or leaning against another."""
         poses = self.scene.block_poses()
         if not np.all(in_workspace(poses[:, 0], poses[:, 1], 0.02)):
             return False
-        if self.task != "unstack" and not (np.all(poses[:, 2] < 0.035) and np.all(tasks.tilt_deg(poses[:, 3:]) < 10)):
+        if clean and self.task != "unstack" and not (np.all(poses[:, 2] < 0.035)
+                                                     and np.all(tasks.tilt_deg(poses[:, 3:]) < 10)):
             return False  # a block landed on another, or leans: not a clean start
-        # Every task starts at progress 1 (a clean start, as the original's demo tool ensured).
         return tasks.progress(self.task, poses) == 1
 
     # ------------------------------------------------------------------ observing
@@ -166,16 +189,18 @@ class BlockWorld:
         self.progress = self.current_progress()
         succeeded = grasp_ok if action.primitive == "grasp" else place_ok
         transition = tasks.classify_transition(self.task, prev, self.progress, action.primitive, bool(succeeded))
-        end_reason = self._end_reason(transition)
         t1 = time.perf_counter()
         self._obs = self._render()
+        changed = bool(grasp_ok) or change_detected(height, self._obs.height)
+        self.no_change_run = 0 if changed else self.no_change_run + 1
+        end_reason = self._end_reason(transition)
         timings = {"physics_s": t_phys, "render_s": time.perf_counter() - t1,
                    "sim_steps": self.gripper.sim_steps}
         self.gripper.sim_steps = 0
         return StepResult(obs=self._obs, progress=self.progress, grasp_success=grasp_ok, place_success=place_ok,
                           reversal=transition == "reversal", done=end_reason is not None,
                           success=end_reason == "success", end_reason=end_reason, transition=transition,
-                          timings=timings)
+                          timings=timings, changed=changed, no_change_run=self.no_change_run)
 
     def _end_reason(self, transition: str) -> str | None:
         poses = self.scene.block_poses()
@@ -188,6 +213,9 @@ class BlockWorld:
             return "topple"
         if self.progress >= tasks.MAX_PROGRESS:
             return "success"
+        limit = self.profile.eval.no_change_limit
+        if limit is not None and self.no_change_run > limit:
+            return "no_change"
         if self.n_actions >= self.cfg.max_trial_actions:
             return "budget"
         return None

@@ -281,3 +281,26 @@ def test_batched_is_fast_at_full_size():
     b = f_corr_batched(H_d, [5, 7], H_l, action_xy(R, px), "ccd")
     assert time.perf_counter() - t < 3.0
     assert b.a_l.shape == (M, N) and (b.a_rematch >= 0).all()
+
+
+def test_select_pair_ties_counts_and_breaks_by_l2cd():
+    from ssr.correspond import select_pair_ties
+    C = np.array([[0.014, 0.0], [0.0, 0.007]])
+    L2 = np.array([[0.5, 0.9], [0.3, 0.1]])
+    assert select_pair_ties(C) == (0, 1, 2)                       # first tied pair, row-major
+    assert select_pair_ties(C, "l2cd", L2) == (1, 0, 2)           # tied pairs (0,1), (1,0): L2 0.9 vs 0.3
+    assert select_pair_ties(np.array([[0.2, 0.1]]), "l2cd", np.array([[0.0, 9.0]])) == (0, 1, 1)
+    # scores equal up to float noise far below the quantum tie; a real difference does not
+    assert select_pair_ties(np.array([[0.0070000001, 0.007]]), quantum=1e-7)[2] == 2
+    assert select_pair_ties(np.array([[0.0071, 0.007]]), quantum=1e-7) == (0, 1, 1)
+    with pytest.raises(ValueError, match="secondary"):
+        select_pair_ties(C, "l2cd")
+
+
+def test_distances_are_float64_and_argmin_ignores_float64_noise():
+    from ssr.correspond import quantise, sq_dists
+    H = torch.tensor([[1.0, 2.0], [3.0, 4.0]], dtype=torch.float32)
+    d = sq_dists(H, torch.tensor([0.0, 0.0]))
+    assert d.dtype == torch.float64 and d.tolist() == [5.0, 25.0]
+    q = quantise(torch.tensor([5.0, 5.0 + 1e-12, 5.0 + 1e-6, 25.0, math.inf], dtype=torch.float64))
+    assert q[0] == q[1] and q[2] > q[0] and math.isinf(q[4])     # 1e-12 is noise, 1e-6 is not

@@ -245,3 +245,50 @@ def test_empty_masks_fall_back_to_all_actions_with_a_note():
                           "demo 1 mask empty: all actions allowed"]
     with pytest.raises(ValueError, match="mask_fn returned"):
         make([PatchEmbedder()], mask_fn=lambda h, p, dl, px: np.ones((px, px))).act(obs())
+
+
+def test_masks_false_ablation_lets_masked_actions_win_and_is_recorded():
+    masks = Masks()
+
+    def no_live_centre(height, primitive, dil, px):
+        mk = masks(height, primitive, dil, px)
+        mk[LIVE] = False
+        return mk
+
+    masked, d_on = make([PatchEmbedder()], mask_fn=no_live_centre).act(obs())
+    assert (masked.row, masked.col) != LIVE
+    masks.calls.clear()
+    free, d_off = make([PatchEmbedder()], mask_fn=no_live_centre, masks=False).act(obs())
+    assert (free.row, free.col) == LIVE and masks.calls == []      # the masks are never consulted
+    assert d_on["options"]["masks"] is True and d_off["options"]["masks"] is False
+
+
+class PosPatchEmbedder(PatchEmbedder):
+    """PatchEmbedder plus a channel 0.01 * col: exact texture matches keep CCD 0, but the L2CD of
+    a demo grows with its column distance from the live block."""
+
+    def embed(self, color, depth, primitive):
+        base = super().embed(color, depth, primitive)
+        cols = torch.arange(PX, dtype=torch.float32).view(1, 1, PX, 1).expand(R, PX, PX, 1) * 0.01
+        return torch.cat([base, cols], -1)
+
+
+def test_tie_break_l2cd_breaks_exact_ccd_ties_by_l2cd():
+    first, d_first = make([PosPatchEmbedder()], "ccd").act(obs())
+    assert (d_first["C"] == 0).all() and d_first["n_tied"] == 2        # both demos cycle back exactly
+    l2 = d_first["l2cd"][0]
+    assert l2[0] == pytest.approx(0.07, abs=1e-6) and l2[1] == pytest.approx(0.06, abs=1e-6)
+    assert d_first["chosen_pair"] == [0, 0] and first == Action("grasp", 1, *LIVE)   # demo 0's rotation
+    by_l2, d_l2 = make([PosPatchEmbedder()], "ccd", tie_break="l2cd").act(obs())
+    assert d_l2["chosen_pair"] == [0, 1] and by_l2 == Action("grasp", 0, *LIVE)     # demo 1: smaller L2CD
+    assert d_first["options"]["tie_break"] == "first" and d_l2["options"]["tie_break"] == "l2cd"
+    with pytest.raises(ValueError, match="tie_break"):
+        make([PosPatchEmbedder()], tie_break="random")
+
+
+def test_n_tied_is_one_without_ties():
+    const, patch = ConstEmbedder("const", "c" * 64), PatchEmbedder()
+    _, d = make([const, PosPatchEmbedder()], "ccd").act(obs())
+    assert d["n_tied"] == 2 and d["chosen_pair"][0] == 1
+    _, d = make([const], "ccd").act(obs())
+    assert d["n_tied"] >= 1

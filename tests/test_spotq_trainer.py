@@ -144,3 +144,35 @@ def test_ships_the_better_validated_snapshot(tmp_path, monkeypatch):
     assert all(torch.equal(shipped[k], snap[k]) for k in snap)
     final = trainer.net.state_dict()
     assert any(not torch.equal(shipped[k], final[k]) for k in snap)
+
+
+def test_training_seeds_change_init_and_scenes_but_not_validation(tmp_path):
+    prof = smoke()
+    a = SpotQTrainer("stack", prof, run_dir=tmp_path / "a", checkpoint_dir=tmp_path / "ck", progress_bar=False)
+    b = SpotQTrainer("stack", prof, run_dir=tmp_path / "b", checkpoint_dir=tmp_path / "ck", progress_bar=False,
+                     seed=1)
+    sa, sb = a.net.state_dict(), b.net.state_dict()
+    assert any(not torch.equal(sa[k], sb[k]) for k in sa if sa[k].is_floating_point())
+    assert train_seed("stack", 0, 0) != train_seed("stack", 0, 1)
+    assert {train_seed(t, i, s) for t in ("stack", "row") for i in (0, 5) for s in (0, 1, 2)}.__len__() == 12
+    assert b.shipped_path.name == "spotq-stack-s1.pt" and a.shipped_path.name == "spotq-stack-s0.pt"
+    assert val_seeds("stack", prof) == val_seeds("stack", prof)       # validation: no seed argument at all
+    with pytest.raises(ValueError, match="seed"):
+        SpotQTrainer("stack", prof, run_dir=tmp_path / "c", seed=-1)
+
+
+def test_same_seed_gives_an_identical_short_run(tmp_path):
+    metas = []
+    for name in ("x", "y"):
+        tr = SpotQTrainer("row", smoke(train_actions=5), run_dir=tmp_path / name, checkpoint_dir=tmp_path / name,
+                          progress_bar=False, seed=2)
+        metas.append((tr.run(), tr.net.state_dict()))
+    (m1, s1), (m2, s2) = metas
+    assert m1["sha256"] == m2["sha256"] and m1["seed"] == 2
+    assert all(torch.equal(s1[k], s2[k]) for k in s1)
+
+
+def test_snapshot_rank_prefers_success_then_fewer_actions():
+    rank = SpotQTrainer._rank
+    assert rank({"success_rate": 0.6, "actions": 300}) > rank({"success_rate": 0.5, "actions": 100})
+    assert rank({"success_rate": 0.5, "actions": 100}) > rank({"success_rate": 0.5, "actions": 140})

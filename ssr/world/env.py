@@ -34,7 +34,7 @@ from ssr.world.shift import Perturbation
 
 INIT_MARGIN_M = 0.1       # initial blocks are dropped in the workspace shrunk by this per side
 DROP_Z_M = 0.15
-MAX_INIT_TRIES = 60
+MAX_INIT_TRIES = 200     # row/vertical_square drops often start at progress 2 (seen: 32 redraws)
 UNSTABLE_SPEED = 3.0      # m/s: a block this fast after settling means the solver blew up
 END_REASONS = ("success", "budget", "no_change", "left_workspace", "unstable", "topple")
 

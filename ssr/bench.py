@@ -3,6 +3,7 @@
     python -m ssr.bench world [trials=N] [seed=S] [profile=cpu]   # physics, rendering, oracle
     python -m ssr.bench spotq [profile=cpu]                       # Q-network cost and training speed
     python -m ssr.bench ssr [profile=cpu] [repeats=R]             # one SSR decision, cached vs literal
+    python -m ssr.bench topple [profile=cpu] [towers=N]           # off-centre grasps on unstack towers
 
 Run on an otherwise idle machine; each figure is a median over repeats where noted.
 """
@@ -113,12 +114,13 @@ def bench_ssr(profile_name: str = "cpu", repeats: int = 5) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if not argv or argv[0] not in ("world", "spotq", "ssr"):
+    if not argv or argv[0] not in ("world", "spotq", "ssr", "topple"):
         print(__doc__)
-        print("error: choose one of: world, spotq, ssr", file=sys.stderr)
+        print("error: choose one of: world, spotq, ssr, topple", file=sys.stderr)
         return 2
     what, kw = argv[0], dict(a.split("=", 1) for a in argv[1:])
-    allowed = {"world": {"trials", "seed", "profile"}, "spotq": {"profile"}, "ssr": {"profile", "repeats"}}[what]
+    allowed = {"world": {"trials", "seed", "profile"}, "spotq": {"profile"}, "ssr": {"profile", "repeats"},
+               "topple": {"profile", "towers"}}[what]
     if set(kw) - allowed:
         print(f"error: unknown option(s) {sorted(set(kw) - allowed)} for {what}; valid: {sorted(allowed)}", file=sys.stderr)
         return 2
@@ -127,6 +129,10 @@ def main(argv: list[str] | None = None) -> int:
         result = bench_world(profile, int(kw.get("trials", 50)), int(kw.get("seed", 0)))
     elif what == "ssr":
         result = bench_ssr(profile, int(kw.get("repeats", 5)))
+    elif what == "topple":
+        from ssr.bench_topple import bench_topple
+
+        result = bench_topple(profile, int(kw.get("towers", 5)))
     else:
         from ssr.spotq.bench import bench_spotq
 

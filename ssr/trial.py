@@ -64,6 +64,7 @@ def run_trial(method: str, policy, fold: str, trial: int, profile: Profile, env_
                 "config": config or {"profile": asdict(profile), "env": asdict(env_cfg)},
                 "provenance": {"checkpoints": checkpoint_hashes(policy)}}
         progress = [obs.progress]
+        tied = decided = 0          # SSR decisions, and those with more than one pair at the minimum
         with TrialWriter(path, meta) as rec:
             step, res = 0, None
             while res is None or not res.done:
@@ -72,6 +73,9 @@ def run_trial(method: str, policy, fold: str, trial: int, profile: Profile, env_
                 action, decision = policy.act(obs)
                 t_decide = time.perf_counter() - t0
                 decision = {k: v for k, v in decision.items() if k != "step"}
+                if "n_tied" in decision:
+                    decided += 1
+                    tied += int(decision["n_tied"]) > 1
                 rec.log_decision(step, decision)
                 prev = obs.progress
                 res = world.step(action)
@@ -93,7 +97,7 @@ def run_trial(method: str, policy, fold: str, trial: int, profile: Profile, env_
                        "train_steps": int(getattr(policy, "train_steps", 0)),
                        "annotated_actions": int(getattr(policy, "annotated_actions", 0)),
                        "initial_progress": progress[0], "end_reason": res.end_reason,
-                       "redraws": world.redraws,
+                       "redraws": world.redraws, "tied_decisions": tied, "pair_decisions": decided,
                        "profile": profile.name, "wall_s": time.perf_counter() - t_start,
                        "path": str(trial_path("", method, fold, trial, env_cfg.name))}
             rec.log_summary(summary)

@@ -1,8 +1,15 @@
-"""Figure 6 style grouped bar chart of the Table 4 test metrics (matplotlib, Agg backend).
+"""Figure 6 (Table 4 as grouped bars) and performance profiles, as PNGs (matplotlib, Agg).
 
-One panel per env; four metric groups (Trials, Efficiency, Progress, Recoveries) with one bar
-per method. Error bars: the Wilson 95 % interval for Trials and +-1 SE for Progress. Black
-diamonds mark the paper's value where it has one.
+Figure 6: one panel per (profile, env); four metric groups (Trials, Efficiency, Progress,
+Recoveries) with one bar per method, each method in the same colour in every panel. Error bars:
+the success interval (Wilson, or the seed bootstrap), the action-efficiency and recovery
+bootstrap intervals, and +-1 SE for progress; they are clamped so that no bound crosses its bar
+(a NaN bound draws no bar end). Dots: the per-seed values when a method has several policy
+seeds. Black diamonds: the paper's Table 4 value on the sim panel; hollow diamonds: the paper's
+Table 5 (real robot) averages on SSR-CCD's bar in a shifted or real panel.
+
+Performance profiles (Agarwal et al. 2021): per method, the fraction of runs (a run: one task x
+policy seed) whose success rate exceeds each threshold tau in [0, 1].
 """
 from __future__ import annotations
 
@@ -16,49 +23,136 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-METRICS = (("Trials", "success_rate"), ("Efficiency", "action_efficiency"),
-           ("Progress", "progress"), ("Recoveries", "recovery"))
+from analysis import metrics, paper  # noqa: E402
+
+METRICS = (("Trials", "success_rate", "success"), ("Efficiency", "action_efficiency",
+                                                   "action_efficiency"),
+           ("Progress", "progress", None), ("Recoveries", "recovery", "recovery"))
+_PALETTE = plt.get_cmap("tab10").colors
+
+
+def method_colours(methods) -> dict[str, tuple]:
+    """A fixed colour per method: paper order first, others alphabetically after them."""
+    extra = sorted(set(methods) - set(paper.METHOD_ORDER))
+    names = list(paper.METHOD_ORDER) + extra
+    return {m: _PALETTE[i % len(_PALETTE)] for i, m in enumerate(names)}
 
 
 def _num(v: object) -> float:
-    return math.nan if v is None or pd.isna(v) else float(v)
+    try:
+        return math.nan if v is None or pd.isna(v) else float(v)
+    except (TypeError, ValueError):
+        return math.nan
 
 
-def _errors(row: pd.Series) -> tuple[list[int], np.ndarray]:
-    """Metric indices with an error bar and their (2, k) below/above lengths."""
-    s, se = _num(row["success_rate"]), _num(row["progress_se"])
-    idx, err = [0], [(s - _num(row["success_ci_low"]), _num(row["success_ci_high"]) - s)]
-    if math.isfinite(se):
-        idx, err = idx + [2], err + [(se, se)]
-    return idx, np.array(err).T
+def error_lengths(value: float, low: float, high: float) -> tuple[float, float]:
+    """(below, above) error-bar lengths, never negative; NaN when a bound is unknown."""
+    if not (math.isfinite(value) and math.isfinite(low) and math.isfinite(high)):
+        return math.nan, math.nan
+    return max(0.0, value - low), max(0.0, high - value)
+
+
+def _bounds(row: pd.Series, key: str, stem: str | None) -> tuple[float, float]:
+    v = _num(row.get(key))
+    if stem is None:  # progress: +- SE
+        se = _num(row.get("progress_se"))
+        return v - se, v + se
+    return _num(row.get(f"{stem}_ci_low")), _num(row.get(f"{stem}_ci_high"))
+
+
+def _panel_title(profile: str, env: str) -> str:
+    kind = "" if env == "sim" else (" (sim-to-real proxy)" if env == "shifted" else " (real)")
+    return f"env {env}{kind}, profile {profile}: average over tasks"
+
+
+def _draw_panel(ax, rows: pd.DataFrame, colours: dict, env: str) -> None:
+    x = np.arange(len(METRICS))
+    width = 0.8 / max(1, len(rows))
+    drew_paper = drew_t5 = False
+    for i, (_, row) in enumerate(rows.iterrows()):
+        pos = x - 0.4 + width * (i + 0.5)
+        vals = np.array([_num(row.get(k)) for _, k, _ in METRICS])
+        ax.bar(pos, vals, width, color=colours[row["method"]], label=row["method"])
+        for j, (_, k, stem) in enumerate(METRICS):
+            below, above = error_lengths(vals[j], *_bounds(row, k, stem))
+            if math.isfinite(below):
+                ax.errorbar([pos[j]], [vals[j]], yerr=[[below], [above]], fmt="none",
+                            ecolor="black", capsize=3, lw=1)
+        seeds = row.get("seed_values") if isinstance(row.get("seed_values"), dict) else {}
+        if len(seeds) > 1:
+            for j, (_, k, _) in enumerate(METRICS):
+                pts = [_num(v.get(k)) for v in seeds.values()]
+                pts = [p for p in pts if math.isfinite(p)]
+                offs = np.linspace(-0.25, 0.25, len(pts)) * width if len(pts) > 1 else [0.0]
+                ax.scatter(pos[j] + np.asarray(offs), pts, s=10, color="white",
+                           edgecolors="black", linewidths=0.7, zorder=4,
+                           label="per-seed value" if i == 0 and j == 0 else None)
+        ref = np.array([_num(row.get(f"paper_{k}")) for _, k, _ in METRICS])
+        if np.isfinite(ref).any():
+            ax.scatter(pos, ref, marker="D", color="black", s=14, zorder=5,
+                       label=None if drew_paper else "paper (Table 4)")
+            drew_paper = True
+        if env != "sim" and row["method"] == "ssr_ccd":
+            t5 = paper.table5_values("average")
+            ref5 = np.array([_num(t5.get(k)) for _, k, _ in METRICS])
+            ax.scatter(pos, ref5, marker="D", facecolors="none", edgecolors="black", s=24,
+                       zorder=5, label=None if drew_t5 else "paper (Table 5, real robot)")
+            drew_t5 = True
+    ax.set_xticks(x, [name for name, _, _ in METRICS])
+    ax.set_ylim(0, 1.05)
+    ax.set_xlabel("metric (average over tasks)")
+    ax.set_ylabel("fraction (0 to 1)")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=4,
+              frameon=False)
 
 
 def write_figure6(table4: pd.DataFrame, path: Path | str) -> Path:
-    """Draw the Table 4 rows (one panel per env) to ``path`` (PNG) and return it."""
+    """Draw the Table 4 rows (one panel per profile and env) to ``path`` (PNG); return it."""
     if table4.empty:
         raise ValueError("write_figure6 needs at least one Table 4 row")
     path = Path(path)
-    envs = list(dict.fromkeys(table4["env"]))
-    fig, axes = plt.subplots(1, len(envs), figsize=(7 * len(envs), 4), squeeze=False)
-    x = np.arange(len(METRICS))
-    for ax, env in zip(axes[0], envs):
-        rows = table4[table4["env"] == env].reset_index(drop=True)
-        width = 0.8 / len(rows)
-        for i, row in rows.iterrows():
-            pos = x - 0.4 + width * (i + 0.5)
-            vals = [_num(row[k]) for _, k in METRICS]
-            ax.bar(pos, vals, width, label=row["method"])
-            idx, err = _errors(row)
-            ax.errorbar(pos[idx], np.array(vals)[idx], yerr=err, fmt="none", ecolor="black",
-                        capsize=3, lw=1)
-            ref = [_num(row.get(f"paper_{k}")) for _, k in METRICS]
-            ax.scatter(pos, ref, marker="D", color="black", s=14, zorder=3,
-                       label="paper" if i == 0 and any(map(math.isfinite, ref)) else None)
-        ax.set_xticks(x, [name for name, _ in METRICS])
-        ax.set_ylim(0, 1.05)
-        kind = "" if env == "sim" else (" — sim-to-real proxy" if env == "shifted" else " — real")
-        ax.set_title(f"env: {env}{kind} (average over tasks)")
-        ax.legend(fontsize=8)
+    profiles = table4["profile"] if "profile" in table4 else pd.Series(["unknown"] * len(table4))
+    t4 = table4.assign(profile=profiles.to_numpy())
+    panels = list(dict.fromkeys(zip(t4["profile"], t4["env"])))
+    colours = method_colours(t4["method"])
+    fig, axes = plt.subplots(1, len(panels), figsize=(7 * len(panels), 5.0), squeeze=False)
+    for ax, (pr, env) in zip(axes[0], panels):
+        rows = t4[(t4["profile"] == pr) & (t4["env"] == env)].reset_index(drop=True)
+        _draw_panel(ax, rows, colours, env)
+        ax.set_title(_panel_title(pr, env), fontsize=10)
+    return _save(fig, path)
+
+
+def write_profiles(scores: pd.DataFrame, path: Path | str, n_tau: int = 201) -> Path:
+    """Performance profiles from run scores (``analysis.summary.run_scores``) to ``path``."""
+    if scores.empty:
+        raise ValueError("write_profiles needs at least one run score")
+    path, taus = Path(path), np.linspace(0.0, 1.0, n_tau)
+    panels = list(dict.fromkeys(zip(scores["profile"], scores["env"])))
+    colours = method_colours(scores["method"])
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.2), squeeze=False)
+    for ax, (pr, env) in zip(axes[0], panels):
+        own = scores[(scores["profile"] == pr) & (scores["env"] == env)]
+        methods = sorted(set(own["method"]), key=lambda m: (
+            paper.METHOD_ORDER.index(m) if m in paper.METHOD_ORDER else len(paper.METHOD_ORDER),
+            m))
+        for m in methods:
+            runs = own[own["method"] == m]["score"].to_numpy(float)
+            frac = metrics.performance_profile(runs, taus)
+            ax.step(taus, frac, where="post", color=colours[m], lw=1.8,
+                    label=f"{m} ({len(runs)} runs)")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlabel("success-rate threshold τ")
+        ax.set_ylabel("fraction of runs with success > τ")
+        ax.set_title(f"performance profile, env {env}, profile {pr}\n(a run: one task × "
+                     "policy seed)", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower left")
+    return _save(fig, path)
+
+
+def _save(fig, path: Path) -> Path:
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

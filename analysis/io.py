@@ -2,12 +2,23 @@
 
 Sources: a sweep's ``RUNS_DIR`` (its ``index.jsonl`` when fresh, else the ``trial_*.mcap``
 records through ``ssr.record.read_trial_summary``) and external CSV/parquet tables with the
-same columns (e.g. a real robot's log). Problems are never silent: bad columns or values raise
+same columns (e.g. a real robot's log). A sweep's records lie at
+``OUT/<method>/<fold>[/<env>]/trial_NNN.mcap`` (one training run per policy) or
+``OUT/<method>/<fold>[/<env>]/s<k>/trial_NNN.mcap`` (policy seed k); folders whose name starts
+with a dot (``.damaged/``) and files not named exactly ``trial_<n>.mcap`` (``*.recovered.mcap``)
+are never read. Problems are never silent: bad columns or values raise
 :class:`TrialDataError` naming them; skipped files are counted in one :class:`AnalysisWarning`.
 
 ``had_reversal`` may be missing (column or value): it is derived from ``progress_seq``. When
 both are present and disagree, ``progress_seq`` (the evidence) wins and a warning counts the
 rows, because the metric definition is "any drop of progress from one action to the next".
+
+Optional columns with defaults: ``policy_seed`` (the training run of the method's learned
+policies: 0 when absent, as before seeds existed) and ``profile`` ("unknown" when absent). A trial
+is keyed by (method, fold, task, env, profile, policy_seed, trial).
+
+This module sits above ``analysis.metrics`` (pure functions, imported here) and below
+``analysis.summary`` and ``analysis.tables``.
 """
 from __future__ import annotations
 
@@ -27,8 +38,9 @@ from analysis.metrics import MAX_PROGRESS, detect_reversal, parse_progress_seq
 COLUMNS = ("method", "fold", "task", "env", "trial", "seed", "success", "n_actions",
            "ideal_actions", "max_progress", "progress_seq", "had_reversal", "train_steps",
            "annotated_actions")
-OPTIONAL_COLUMNS = ("had_reversal",)
-KEY = ("method", "fold", "task", "env", "trial")
+OPTIONAL_COLUMNS = ("had_reversal", "policy_seed", "profile")
+KEY = ("method", "fold", "task", "env", "profile", "policy_seed", "trial")
+UNKNOWN_PROFILE = "unknown"
 _TRUE, _FALSE = {"true", "1", "yes", "t", "y"}, {"false", "0", "no", "f", "n"}
 
 
@@ -121,7 +133,8 @@ def validate_trials(df: pd.DataFrame, source: str = "trials") -> pd.DataFrame:
 
     Raises TrialDataError naming missing columns, bad values, rows whose progress_seq length
     differs from n_actions or exceeds max_progress, successes without max_progress 4, and
-    duplicate trials (same method, fold, task, env, trial).
+    duplicate trials (same KEY). Adds ``policy_seed`` (0) and ``profile`` ("unknown") when absent
+    and fills their missing values the same way.
     """
     if not isinstance(df, pd.DataFrame):
         raise TrialDataError(f"{source}: expected a pandas DataFrame, got {type(df).__name__}")
@@ -132,8 +145,13 @@ def validate_trials(df: pd.DataFrame, source: str = "trials") -> pd.DataFrame:
     if df.empty:
         raise TrialDataError(f"{source}: no trial rows")
     out = df.reset_index(drop=True).copy()
-    for c in ("method", "fold", "task", "env"):
+    out["policy_seed"] = out["policy_seed"].map(lambda v: 0 if _missing(v) else v) \
+        if "policy_seed" in out.columns else 0
+    out["profile"] = out["profile"].map(lambda v: UNKNOWN_PROFILE if _missing(v) or str(v).strip()
+                                        == "" else v) if "profile" in out.columns else UNKNOWN_PROFILE
+    for c in ("method", "fold", "task", "env", "profile"):
         out[c] = _as_str(out[c], c, source)
+    out["policy_seed"] = _as_int(out["policy_seed"], "policy_seed", source, lo=0)
     out["trial"] = _as_int(out["trial"], "trial", source, lo=0)
     out["seed"] = _as_int(out["seed"], "seed", source)
     out["n_actions"] = _as_int(out["n_actions"], "n_actions", source, lo=0)
@@ -162,7 +180,8 @@ def validate_trials(df: pd.DataFrame, source: str = "trials") -> pd.DataFrame:
     if dup.any():
         keys = out.loc[dup, list(KEY)].drop_duplicates().head(5).to_dict("records")
         raise TrialDataError(f"{source}: {int(dup.sum())} rows share a trial key {KEY}, e.g. "
-                             f"{keys}; pass each sweep's results only once")
+                             f"{keys}; pass each sweep's results only once, and give each "
+                             "training run its own policy_seed")
     return out
 
 
@@ -187,18 +206,40 @@ def read_trials_file(path: Path | str) -> pd.DataFrame:
     if not p.is_file():
         raise TrialDataError(f"--trials {p}: no such file")
     suffix = p.suffix.lower()
-    if suffix == ".csv":
-        df = pd.read_csv(p, dtype={"progress_seq": str})
-    elif suffix in (".parquet", ".pq"):
-        df = pd.read_parquet(p)
-    else:
+    if suffix not in (".csv", ".parquet", ".pq"):
         raise TrialDataError(f"--trials {p}: unsupported format {suffix!r}; use .csv or .parquet")
+    try:
+        if suffix == ".csv":
+            df = pd.read_csv(p, dtype={"progress_seq": str}, encoding="utf-8")
+        else:
+            df = pd.read_parquet(p)
+    except (UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError, OSError,
+            ValueError) as e:
+        kind = "a UTF-8 text CSV" if suffix == ".csv" else "a parquet file"
+        detail = str(e).splitlines()[0][:120] if str(e) else type(e).__name__
+        raise TrialDataError(f"--trials {p}: not readable as {kind} ({detail}); pass a per-trial "
+                             "table written by pandas' to_csv or to_parquet") from None
     df["source"] = str(p)
     return validate_trials(df, source=str(p))
 
 
 # --- sweep directories -----------------------------------------------------------------------
-_TRIAL_RE = re.compile(r"trial_(\d+)\.mcap$")
+_TRIAL_RE = re.compile(r"trial_(\d+)\.mcap")
+_SEED_DIR_RE = re.compile(r"s(\d+)")
+
+
+def trial_files(root: Path) -> list[Path]:
+    """Every ``trial_<n>.mcap`` under root, outside dot-folders (``.damaged/`` ...), sorted."""
+    return sorted(p for p in root.rglob("trial_*.mcap") if _TRIAL_RE.fullmatch(p.name)
+                  and p.is_file() and not any(part.startswith(".")
+                                              for part in p.relative_to(root).parts[:-1]))
+
+
+def seed_of_path(rel: Path | str) -> int:
+    """The policy seed of a record from its folders (``.../s<k>/trial_NNN.mcap``), else 0."""
+    seeds = [int(m.group(1)) for part in Path(rel).parts[:-1]
+             if (m := _SEED_DIR_RE.fullmatch(part))]
+    return seeds[-1] if seeds else 0
 
 
 def _read_index(path: Path) -> tuple[list[dict], int]:
@@ -218,8 +259,10 @@ def _read_index(path: Path) -> tuple[list[dict], int]:
     return rows, bad
 
 
-def _index_keys(root: Path, rows: list[dict]) -> tuple[set[str], dict[int, set[tuple[str, str]]]]:
-    """Paths (relative to root) of rows that have one, and trial -> {(method, fold)} otherwise."""
+def _index_keys(root: Path, rows: list[dict]
+                ) -> tuple[set[str], dict[int, set[tuple[str, str, int]]]]:
+    """Paths (relative to root) of rows that have one; trial -> {(method, fold, policy_seed)}
+    for the rows without."""
     paths, by_trial = set(), {}
     for r in rows:
         if r.get("path") is not None:
@@ -228,29 +271,36 @@ def _index_keys(root: Path, rows: list[dict]) -> tuple[set[str], dict[int, set[t
                 p = p.resolve().relative_to(root.resolve())
             paths.add(p.as_posix())
         elif str(r.get("trial")).isdigit():
-            pair = (str(r.get("method")), str(r.get("fold")))
-            by_trial.setdefault(int(r["trial"]), set()).add(pair)
+            seed = r.get("policy_seed")
+            seed = int(seed) if str(seed).isdigit() else 0
+            by_trial.setdefault(int(r["trial"]), set()).add(
+                (str(r.get("method")), str(r.get("fold")), seed))
     return paths, by_trial
 
 
 def index_is_fresh(root: Path, rows: list[dict], trial_files: Sequence[Path]) -> bool:
     """The index is stale when a trial file is missing from it or newer than it.
 
-    A file matches a row by the row's "path" (relative to root, or absolute); a row without one
-    matches by (method, fold, trial): the trial number in ``trial_<n>.mcap``, and the method
-    and fold each naming a directory on the file's relative path.
+    An index with two rows naming one path is stale too (when there are records to rebuild
+    from). A file matches a row by the row's "path" (relative to root, or absolute); a row without one
+    matches by (method, fold, policy_seed, trial): the trial number in ``trial_<n>.mcap``, the
+    method and fold each naming a directory on the file's relative path, and the seed from an
+    ``s<k>`` directory (0 without one).
     """
     mtime = (root / "index.jsonl").stat().st_mtime
     paths, by_trial = _index_keys(root, rows)
+    if trial_files and len(paths) < sum(r.get("path") is not None for r in rows):
+        return False  # two rows for one record (e.g. a redone trial appended again)
     for f in trial_files:
         rel = f.relative_to(root).as_posix()
         if f.stat().st_mtime > mtime:
             return False
         if rel in paths:
             continue
-        m, parts = _TRIAL_RE.search(rel), set(Path(rel).parts[:-1])
-        pairs = by_trial.get(int(m.group(1)), set()) if m else set()
-        if not any(meth in parts and fold in parts for meth, fold in pairs):
+        m, parts = _TRIAL_RE.fullmatch(f.name), set(Path(rel).parts[:-1])
+        keys = by_trial.get(int(m.group(1)), set()) if m else set()
+        seed = seed_of_path(rel)
+        if not any(meth in parts and fold in parts and s == seed for meth, fold, s in keys):
             return False
     return True
 
@@ -264,8 +314,9 @@ def load_runs_dir(root: Path | str) -> list[dict]:
     root = Path(root)
     if not root.is_dir():
         return []
-    files = sorted(p for p in root.rglob("trial_*.mcap") if p.is_file())
-    tmps = sorted(root.rglob("*.mcap.tmp"))
+    files = trial_files(root)
+    tmps = sorted(p for p in root.rglob("*.mcap.tmp")
+                  if not any(part.startswith(".") for part in p.relative_to(root).parts[:-1]))
     index = root / "index.jsonl"
     rows, bad_lines, corrupt = [], 0, []
     if index.is_file():
@@ -287,6 +338,8 @@ def load_runs_dir(root: Path | str) -> list[dict]:
         warn(f"{root}: skipped " + "; ".join(skipped))
     for r in rows:
         r.setdefault("source", str(root))
+        if "policy_seed" not in r and r.get("path") is not None:
+            r["policy_seed"] = seed_of_path(str(r["path"]))
     return rows
 
 
@@ -307,6 +360,8 @@ def _read_records(root: Path, files: Sequence[Path]) -> tuple[list[dict], list[s
             corrupt.append(rel)
             continue
         row.setdefault("path", rel)
+        if "policy_seed" not in row:
+            row["policy_seed"] = seed_of_path(rel)
         rows.append(row)
     return rows, corrupt
 

@@ -523,24 +523,36 @@ def _moving(values: np.ndarray, window: int) -> np.ndarray:
 
 
 def plot_curve(path: Path, rows: list[dict], title: str, window: int = 20) -> None:
-    """PNG: moving trial success, grasp and place success (per-trial rates) and epsilon vs actions."""
+    """PNG: moving trial success, grasp and place success (per-trial rates), epsilon and, where
+    rows carry ``val_success`` (validation points), the greedy validation success, all against
+    training actions. Rows may lack any of these keys (a validation-only row, older curves)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    def series(key: str) -> tuple[np.ndarray, np.ndarray]:
+        got = [(r["actions"], r[key]) for r in rows if r.get("actions") is not None
+               and r.get(key) is not None and np.isfinite(float(r[key]))]
+        a = np.array(got, float).reshape(-1, 2)
+        return a[:, 0], a[:, 1]
+
     fig, ax = plt.subplots(figsize=(7, 4))
-    if rows:
-        x = np.array([r["actions"] for r in rows], float)
-        for key, label in (("success", "trial success"), ("grasp_rate", "grasp success"),
-                           ("place_rate", "place success"), ("epsilon", "epsilon")):
-            y = np.array([r[key] for r in rows], float)
+    for key, label in (("success", "trial success"), ("grasp_rate", "grasp success"),
+                       ("place_rate", "place success"), ("epsilon", "epsilon")):
+        x, y = series(key)
+        if x.size:
             ax.plot(x, y if key == "epsilon" else _moving(y, window), label=label if key == "epsilon"
                     else f"{label} ({window}-trial mean)")
+    x, y = series("val_success")
+    if x.size:
+        ax.plot(x, y, "o-", color="black", lw=1.5, ms=4, label="validation success (greedy)")
     ax.set_xlabel("training actions")
+    ax.set_ylabel("rate (fraction of trials / actions)")
     ax.set_ylim(-0.02, 1.02)
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     tmp = path.with_name(path.stem + ".tmp.png")
     fig.savefig(tmp, dpi=100)

@@ -1,0 +1,271 @@
+"""Numeric tables (analysis/tables.py) -> text: markdown, LaTeX, one tidy CSV, JSON.
+
+Shown tables: table2, table4 (results), table4_costs (costs and efficiency; the same Table 4
+rows), table5 and comparisons. markdown and latex show formatted cells with the paper's value
+and the difference beside ours; latex is booktabs with every symbol escaped or spelled as a
+LaTeX macro, so plain pdflatex compiles it. csv is one long table
+(:data:`LONG_COLUMNS`: one value per row, ``policy_seed`` set on per-seed values, ``seed_sd``
+as ``<metric>_seed_sd``) that ``pd.read_csv`` reads. json holds every numeric row of every
+table, the comparisons and the warnings.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Callable, Sequence
+
+import pandas as pd
+
+from analysis import metrics, paper
+
+EXT = {"markdown": "md", "latex": "tex", "csv": "csv", "json": "json"}
+SHOWN = ("table2", "table4", "table4_costs", "table5", "comparisons")
+LONG_COLUMNS = ("table", "method", "fold", "env", "profile", "policy_seed", "metric", "value",
+                "ci_low", "ci_high", "paper")
+TITLES = {
+    "table2": "Table 2: per-task test metrics",
+    "table4": "Table 4 (results): averages over tasks (means of the per-task values; one seed: "
+              "progress SE = sqrt(sum SE_t^2)/T, Wilson interval at n = all trials; several "
+              "seeds: seed-then-trial bootstrap)",
+    "table4_costs": "Table 4 (costs): training and annotation costs (means over trials) and "
+                    "efficiency",
+    "table5": "Table 5: SSR-CCD off the nominal sim (real / sim-to-real proxy)",
+    "comparisons": "Paired exact McNemar tests on success (Holm-adjusted)",
+}
+_RESULT_METRICS = ("trials", "successes", "seeds", "success_rate", "action_efficiency",
+                   "progress", "progress_se", "recovery", "reversal_trials", "recovered")
+_COST_METRICS = ("train_steps", "annotated_actions") + paper.EFFICIENCY_KEYS
+_CMP_METRICS = ("pairs", "seeds", "success_a", "success_b", "b10", "b01", "p", "p_holm")
+_CI = {"success_rate": "success", "action_efficiency": "action_efficiency",
+       "recovery": "recovery"}
+_TEX = {"·": r"$\cdot$", "±": r"$\pm$", "Δ": r"$\Delta$", "–": "--", "—": "---"}
+
+
+def _finite(v: object) -> bool:
+    return v is not None and not (isinstance(v, float) and math.isnan(v))
+
+
+def _f(v: object, spec: str = ".2f") -> str:
+    if not _finite(v):
+        return "n/a"
+    v = float(v)
+    if spec == "g" and v != 0 and abs(v) < 0.01:
+        return f"{v:.2g}"
+    return f"{v:.3g}" if spec == "g" else format(v, spec)
+
+
+def _vs(row: dict, key: str, fmt: Callable[[object], str], se: bool = False) -> str:
+    p = row.get(f"paper_{key}")
+    if not _finite(p):
+        return ""
+    ref = fmt(p) + (f" ± {fmt(row['paper_progress_se'])}" if se and _finite(
+        row.get("paper_progress_se")) else "")
+    d = row.get(f"diff_{key}")
+    return f" (paper {ref}, Δ {'+' if _finite(d) and d >= 0 else ''}{fmt(d)})"
+
+
+def _ci(row: dict, stem: str) -> str:
+    lo, hi = row.get(f"{stem}_ci_low"), row.get(f"{stem}_ci_high")
+    return f" [{_f(lo)}, {_f(hi)}]" if _finite(lo) and _finite(hi) else ""
+
+
+def _result_cells(row: dict) -> dict:
+    f2, averaged = _f, row.get("task") in (None, "average")
+    trials = f"{row['successes']}/{row['trials']} · {f2(row['success_rate'])}" + _ci(row, "success")
+    if row.get("task") == "unstack":
+        rec = "–"
+    elif not _finite(row["recovery"]):
+        rec = "no reversals"
+    elif averaged:  # a mean of per-task ratios: pooled counts would not match it
+        rec = f2(row["recovery"]) + _ci(row, "recovery")
+    else:
+        rec = (f"{f2(row['recovery'])} ({row['recovered']}/{row['reversal_trials']})"
+               + _ci(row, "recovery"))
+    return {"Trials": trials + _vs(row, "success_rate", f2),
+            "Action Efficiency": f2(row["action_efficiency"]) + _ci(row, "action_efficiency")
+                                 + _vs(row, "action_efficiency", f2),
+            "Progress": f"{f2(row['progress'])} ± {f2(row['progress_se'])}"
+                        + _vs(row, "progress", f2, se=True),
+            "Recoveries": rec + _vs(row, "recovery", f2)}
+
+
+def _cost_cells(row: dict) -> dict:
+    money = lambda v: _f(v, ",.0f")  # noqa: E731
+    g = lambda v: _f(v, "g")  # noqa: E731
+    out = {"Train Steps": money(row["train_steps"]) + _vs(row, "train_steps", money),
+           "Annotated Actions": money(row["annotated_actions"])
+                                + _vs(row, "annotated_actions", money)}
+    for key, label in (("success_per_train_step", "Trials/(Train Steps+1)"),
+                       ("progress_per_train_step", "Prog./(Train Steps+1)"),
+                       ("success_per_annotated_action", "Trials/Ann. Actions"),
+                       ("progress_per_annotated_action", "Prog./Ann. Actions")):
+        out[label] = g(row[key]) + _vs(row, key, g)
+    return out
+
+
+def _seeds_cell(row: dict) -> str:
+    sd = (row.get("seed_sd") or {}).get("success_rate")
+    return f"{row['seeds']}" + (f" (SD {_f(sd)})" if _finite(sd) else "")
+
+
+def display_table(df: pd.DataFrame, which: str) -> pd.DataFrame:
+    """Formatted text cells of a numeric table: "table2", "table4", "table4_costs", "table5".
+
+    A "Seeds" column (count and the across-seed SD of success) appears when a row has several.
+    """
+    lead = {"table2": ["task", "method", "env", "profile"],
+            "table4": ["method", "env", "profile", "n_tasks"],
+            "table4_costs": ["method", "env", "profile"],
+            "table5": ["setting", "env", "profile", "task"]}[which]
+    many = which != "table4_costs" and not df.empty and (df["seeds"] > 1).any()
+    rows = []
+    for r in df.to_dict("records"):
+        r = dict(r, n_tasks=r.get("tasks"))
+        head = {k.replace("_", " ").title(): r[k] for k in lead}
+        if many:
+            head["Seeds"] = _seeds_cell(r)
+        rows.append(head | (_cost_cells(r) if which == "table4_costs" else _result_cells(r)))
+    return pd.DataFrame(rows)
+
+
+def display_comparisons(cmp: pd.DataFrame) -> pd.DataFrame:
+    """Formatted paired-test rows."""
+    return pd.DataFrame([{"Comparison": f"{r['method_a']} vs {r['method_b']}", "Env": r["env"],
+                          "Profile": r["profile"], "Task": r["task"], "Pairs": r["pairs"],
+                          "Successes": f"{r['success_a']} vs {r['success_b']}",
+                          "b10 (A only)": r["b10"], "b01 (B only)": r["b01"],
+                          "p": f"{r['p']:.3g}", "p (Holm)": f"{r['p_holm']:.3g}"}
+                         for r in cmp.to_dict("records")])
+
+
+def shown_frame(tables: dict[str, pd.DataFrame], name: str) -> pd.DataFrame:
+    """The formatted frame of one SHOWN table (empty when it has no rows)."""
+    df = tables["table4" if name == "table4_costs" else name]
+    if df.empty:
+        return pd.DataFrame()
+    return display_comparisons(df) if name == "comparisons" else display_table(df, name)
+
+
+def jsonable(v: object) -> object:
+    """Python/numpy scalars and containers -> JSON values; NaN/inf -> None."""
+    if isinstance(v, dict):
+        return {str(k): jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [jsonable(x) for x in v]
+    if hasattr(v, "item") and not isinstance(v, (str, bytes)):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return None if v is pd.NA else v
+
+
+def records(df: pd.DataFrame) -> list[dict]:
+    """A numeric table as JSON-ready row objects (the tasks count is named n_tasks)."""
+    return [jsonable({("n_tasks" if k == "tasks" else k): v for k, v in r.items()})
+            for r in df.to_dict("records")]
+
+
+def latex(shown: pd.DataFrame) -> str:
+    """A formatted frame as a booktabs tabular that plain pdflatex compiles (ASCII only)."""
+    text = shown.to_latex(index=False, escape=True)
+    for k, v in _TEX.items():
+        text = text.replace(k, v)
+    odd = sorted({c for c in text if ord(c) > 127})
+    if odd:
+        raise ValueError(f"no LaTeX spelling for {odd}; add them to analysis.render._TEX")
+    return text
+
+
+def render(shown: pd.DataFrame, fmt: str) -> str:
+    """One formatted frame as markdown or latex text."""
+    if shown.empty:
+        return "(no rows)\n"
+    if fmt == "latex":
+        return latex(shown)
+    return shown.to_markdown(index=False, disable_numparse=True) + "\n"
+
+
+# --- the tidy long table ---------------------------------------------------------------------
+def _long(df: pd.DataFrame, table: str, keys: Sequence[str], with_seeds: bool) -> list[dict]:
+    out = []
+    for r in df.to_dict("records"):
+        base = dict(table=table, method=r["method"], fold=r.get("task", "average"),
+                    env=r["env"], profile=r["profile"], policy_seed=None)
+        for m in keys:
+            if m not in r:
+                continue
+            stem = _CI.get(m)
+            out.append(base | dict(metric=m, value=r[m],
+                                   ci_low=r.get(f"{stem}_ci_low") if stem else None,
+                                   ci_high=r.get(f"{stem}_ci_high") if stem else None,
+                                   paper=r.get(f"paper_{m}")))
+        if not with_seeds:
+            continue
+        for s, vals in (r.get("seed_values") or {}).items():
+            out += [base | dict(policy_seed=int(s), metric=m, value=vals.get(m))
+                    for m in metrics.RATE_METRICS]
+        if r.get("seeds", 1) > 1:
+            out += [base | dict(metric=f"{m}_seed_sd", value=v)
+                    for m, v in (r.get("seed_sd") or {}).items()]
+    return out
+
+
+def long_table(tables: dict[str, pd.DataFrame]) -> pd.DataFrame:
+    """Every value of every table, one per row, in LONG_COLUMNS."""
+    rows = _long(tables["table2"], "table2", _RESULT_METRICS + _COST_METRICS[:2], True)
+    rows += _long(tables["table4"], "table4", _RESULT_METRICS, True)
+    rows += _long(tables["table4"], "table4_costs", _COST_METRICS, False)
+    rows += _long(tables["table5"], "table5", _RESULT_METRICS, True)
+    for r in tables["comparisons"].to_dict("records"):
+        base = dict(table="comparisons", method=f"{r['method_a']} vs {r['method_b']}",
+                    fold=r["task"], env=r["env"], profile=r["profile"], policy_seed=None)
+        rows += [base | dict(metric=m, value=r[m]) for m in _CMP_METRICS]
+    out = pd.DataFrame(rows, columns=list(LONG_COLUMNS))
+    out["policy_seed"] = out["policy_seed"].astype("Int64")
+    for c in ("value", "ci_low", "ci_high", "paper"):
+        out[c] = pd.to_numeric(out[c].map(lambda v: math.nan if v is None else v))
+    return out
+
+
+# --- whole documents -------------------------------------------------------------------------
+def json_document(tables: dict[str, pd.DataFrame], notes: Sequence[str] = ()) -> dict:
+    """Every numeric row of every table, the comparisons, the profiles seen and the warnings."""
+    profiles = sorted(set(tables["table2"]["profile"])) if not tables["table2"].empty else []
+    doc = {"profiles": profiles, "warnings": list(notes)}
+    doc |= {n: records(tables[n]) for n in ("table2", "table4", "table5", "comparisons")}
+    return doc
+
+
+def document(tables: dict[str, pd.DataFrame], fmt: str, notes: Sequence[str] = ()) -> str:
+    """Everything as one text in ``fmt`` (what tables.py prints on stdout)."""
+    if fmt == "json":
+        return json.dumps(json_document(tables, notes), allow_nan=False, indent=1) + "\n"
+    if fmt == "csv":
+        return long_table(tables).to_csv(index=False)
+    mark = "%" if fmt == "latex" else "#"
+    head = "".join(f"{'%' if fmt == 'latex' else '>'} warning: {n}\n\n" for n in notes)
+    if fmt == "latex":
+        head = "% Tables for \\usepackage{booktabs}\n" + head
+    parts = [f"{mark} {TITLES[n]}\n{render(shown_frame(tables, n), fmt)}\n" for n in SHOWN
+             if n != "comparisons" or not tables["comparisons"].empty]
+    return head + "".join(parts)
+
+
+def write_files(tables: dict[str, pd.DataFrame], fmt: str, out: Path, text: str) -> list[Path]:
+    """tables.<ext> (``text``) and, except for csv, one file per table, into ``out``."""
+    paths = [out / f"tables.{EXT[fmt]}"]
+    paths[0].write_text(text, encoding="utf-8")
+    if fmt == "csv":
+        return paths
+    for n in SHOWN:
+        if (n == "comparisons" and tables[n].empty) or (fmt == "json" and n == "table4_costs"):
+            continue  # json: table4.json already holds the cost columns
+        path = out / f"{n}.{EXT[fmt]}"
+        if fmt == "json":
+            body = json.dumps(records(tables[n]), allow_nan=False, indent=1) + "\n"
+        else:
+            body = render(shown_frame(tables, n), fmt)
+        path.write_text(body, encoding="utf-8")
+        paths.append(path)
+    return paths

@@ -68,7 +68,7 @@ def _panel_title(profile: str, env: str) -> str:
 def _draw_panel(ax, rows: pd.DataFrame, colours: dict, env: str) -> None:
     x = np.arange(len(METRICS))
     width = 0.8 / max(1, len(rows))
-    drew_paper = drew_t5 = False
+    drew_paper = drew_t5 = drew_seeds = False
     for i, (_, row) in enumerate(rows.iterrows()):
         pos = x - 0.4 + width * (i + 0.5)
         vals = np.array([_num(row.get(k)) for _, k, _ in METRICS])
@@ -86,7 +86,8 @@ def _draw_panel(ax, rows: pd.DataFrame, colours: dict, env: str) -> None:
                 offs = np.linspace(-0.25, 0.25, len(pts)) * width if len(pts) > 1 else [0.0]
                 ax.scatter(pos[j] + np.asarray(offs), pts, s=10, color="white",
                            edgecolors="black", linewidths=0.7, zorder=4,
-                           label="per-seed value" if i == 0 and j == 0 else None)
+                           label=None if drew_seeds else "per-seed value")
+                drew_seeds = True
         ref = np.array([_num(row.get(f"paper_{k}")) for _, k, _ in METRICS])
         if np.isfinite(ref).any():
             ax.scatter(pos, ref, marker="D", color="black", s=14, zorder=5,
@@ -108,9 +109,13 @@ def _draw_panel(ax, rows: pd.DataFrame, colours: dict, env: str) -> None:
 
 def write_figure6(table4: pd.DataFrame, path: Path | str) -> Path:
     """Draw the Table 4 rows (one panel per profile and env) to ``path`` (PNG); return it."""
+    return _save(figure6(table4), Path(path))
+
+
+def figure6(table4: pd.DataFrame) -> plt.Figure:
+    """The Figure 6 matplotlib figure of the Table 4 rows (the caller closes or saves it)."""
     if table4.empty:
-        raise ValueError("write_figure6 needs at least one Table 4 row")
-    path = Path(path)
+        raise ValueError("Figure 6 needs at least one Table 4 row")
     profiles = table4["profile"] if "profile" in table4 else pd.Series(["unknown"] * len(table4))
     t4 = table4.assign(profile=profiles.to_numpy())
     panels = list(dict.fromkeys(zip(t4["profile"], t4["env"])))
@@ -120,14 +125,19 @@ def write_figure6(table4: pd.DataFrame, path: Path | str) -> Path:
         rows = t4[(t4["profile"] == pr) & (t4["env"] == env)].reset_index(drop=True)
         _draw_panel(ax, rows, colours, env)
         ax.set_title(_panel_title(pr, env), fontsize=10)
-    return _save(fig, path)
+    return fig
 
 
-def write_profiles(scores: pd.DataFrame, path: Path | str, n_tau: int = 201) -> Path:
+def write_profiles(scores: pd.DataFrame, path: Path | str) -> Path:
     """Performance profiles from run scores (``analysis.summary.run_scores``) to ``path``."""
+    return _save(profiles_figure(scores), Path(path))
+
+
+def profiles_figure(scores: pd.DataFrame, n_tau: int = 201) -> plt.Figure:
+    """One performance-profile panel per (profile, env) of the run scores."""
     if scores.empty:
-        raise ValueError("write_profiles needs at least one run score")
-    path, taus = Path(path), np.linspace(0.0, 1.0, n_tau)
+        raise ValueError("performance profiles need at least one run score")
+    taus = np.linspace(0.0, 1.0, n_tau)
     panels = list(dict.fromkeys(zip(scores["profile"], scores["env"])))
     colours = method_colours(scores["method"])
     fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.2), squeeze=False)
@@ -149,7 +159,7 @@ def write_profiles(scores: pd.DataFrame, path: Path | str, n_tau: int = 201) -> 
                      "policy seed)", fontsize=10)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="lower left")
-    return _save(fig, path)
+    return fig
 
 
 def _save(fig, path: Path) -> Path:

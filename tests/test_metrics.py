@@ -1,14 +1,20 @@
-"""Metrics against hand-computed values (analysis/metrics.py); row validation (analysis/io.py)."""
+"""Metrics against hand-computed values (analysis/metrics.py, analysis/summary.py); row
+validation (analysis/io.py)."""
 from __future__ import annotations
 
+import ast
 import math
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from analysis import metrics as M
+from analysis import summary as S
 from analysis.io import AnalysisWarning, TrialDataError, validate_trials
+
+REPO = Path(__file__).resolve().parents[1]
 
 IDEAL = {"stack": 6, "unstack": 6, "row": 4, "vertical_square": 6}
 
@@ -34,6 +40,17 @@ def test_wilson_matches_reference_table(k: int) -> None:
     lo, hi = M.wilson_interval(k, 50)
     assert lo == pytest.approx(WILSON_50[k][0], abs=6e-4)
     assert hi == pytest.approx(WILSON_50[k][1], abs=6e-4)
+
+
+@pytest.mark.parametrize("n", [6, 11, 21, 22])
+@pytest.mark.parametrize("all_", [False, True])
+def test_wilson_never_excludes_its_estimate_at_the_edges(n: int, all_: bool) -> None:
+    # Unclamped, 6/6 and 21/21 gave an upper bound of 0.9999999999999999 and 0/11, 0/22 a lower
+    # bound of ~2e-17: a hair outside the estimate, which crashed Figure 6's error bars.
+    k = n if all_ else 0
+    lo, hi = M.wilson_interval(k, n)
+    assert lo <= k / n <= hi
+    assert (hi == 1.0) if all_ else (lo == 0.0)
 
 
 def test_wilson_rejects_bad_counts() -> None:
@@ -137,7 +154,7 @@ def _synthetic() -> pd.DataFrame:
 
 
 def test_summarize_trials_by_hand() -> None:
-    s = M.summarize_trials(_synthetic()).set_index("task")
+    s = S.summarize_trials(_synthetic()).set_index("task")
     st = s.loc["stack"]
     assert (st.trials, st.successes, st.success_rate) == (4, 2, 0.5)
     assert st.action_efficiency == pytest.approx(24 / (8 + 10 + 6 + 6))
@@ -145,6 +162,13 @@ def test_summarize_trials_by_hand() -> None:
     assert st.progress_se == pytest.approx(0.1196784, abs=1e-6)
     assert (st.reversal_trials, st.recovered, st.recovery) == (2, 1, 0.5)
     assert (st.success_ci_low, st.success_ci_high) == pytest.approx(M.wilson_interval(2, 4))
+    assert (st.recovery_ci_low, st.recovery_ci_high) == pytest.approx(M.wilson_interval(1, 2))
+    assert st.action_efficiency_ci_low <= st.action_efficiency <= st.action_efficiency_ci_high
+    assert st.action_efficiency_ci_low < st.action_efficiency_ci_high  # 3 distinct trial terms
+    assert st.seeds == 1 and st.seed_values == {"0": {
+        "success_rate": 0.5, "action_efficiency": pytest.approx(24 / 30),
+        "progress": 0.8125, "recovery": 0.5}}
+    assert all(v is None for v in st.seed_sd.values())
     rw = s.loc["row"]
     assert rw.action_efficiency == pytest.approx(8 / (5 + 4))
     assert pd.isna(rw.recovery) and rw.reversal_trials == 0  # None -> NaN in a frame
@@ -153,13 +177,18 @@ def test_summarize_trials_by_hand() -> None:
 
 
 def test_average_over_tasks_by_hand() -> None:
-    s = M.summarize_trials(_synthetic())
-    avg = M.average_over_tasks(s)
+    s = S.summarize_trials(_synthetic())
+    avg = S.average_over_tasks(validate_trials(_synthetic()))
     assert avg["success_rate"] == pytest.approx((0.5 + 0.5 + 0.5) / 3)
     assert avg["progress_se"] == pytest.approx(math.sqrt((s["progress_se"] ** 2).sum()) / 3)
     assert avg["recovery"] == pytest.approx(0.5)  # only stack has a recovery value
     assert avg["trials"] == 8 and avg["tasks"] == 3
-    eff = M.efficiency_columns(0.4, 0.8, 40_000, 12)
+    assert avg["action_efficiency"] == pytest.approx(s["action_efficiency"].mean())
+    assert (avg["success_ci_low"], avg["success_ci_high"]) == pytest.approx(
+        M.wilson_interval(0.5 * 8, 8))
+    assert avg["action_efficiency_ci_low"] <= avg["action_efficiency"] \
+        <= avg["action_efficiency_ci_high"]
+    eff = S.efficiency_columns(0.4, 0.8, 40_000, 12)
     assert eff["success_per_train_step"] == pytest.approx(0.4 / 40_001)
     assert eff["progress_per_annotated_action"] == pytest.approx(0.8 / 12)
 
@@ -187,3 +216,108 @@ def test_validation_derives_and_corrects_had_reversal() -> None:
 def test_validation_errors_name_the_problem(change, message) -> None:
     with pytest.raises(TrialDataError, match=message):
         validate_trials(change(_synthetic()))
+
+
+# --- ratios of sums, the seed bootstrap, performance profiles --------------------------------
+def _seed(k: int, n: int) -> M.Terms:
+    """Success terms of one policy seed with k successes in n trials."""
+    return np.r_[np.ones(k), np.zeros(n - k)], np.ones(n)
+
+
+def test_metric_terms_by_hand() -> None:
+    # stack: success in 6, success in 8 (reversed), failure after 3 actions (reversed).
+    args = ("stack", [True, True, False], [6, 8, 3], [6, 6, 6], [4, 4, 2], [False, True, True])
+    num, den = M.metric_terms("action_efficiency", *args)
+    assert num.tolist() == [6, 6, 6] and den.tolist() == [6, 8, 6]
+    assert M.ratio(num, den) == pytest.approx(18 / 20) == M.action_efficiency([6, 8, 3], 6)
+    num, den = M.metric_terms("progress", *args)
+    assert num.tolist() == [1.0, 1.0, 0.5] and M.ratio(num, den) == pytest.approx(2.5 / 3)
+    num, den = M.metric_terms("recovery", *args)
+    assert num.tolist() == [1.0, 0.0] and den.tolist() == [1.0, 1.0]  # the reversed trials only
+    assert M.metric_terms("recovery", "unstack", *args[1:]) is None
+    with pytest.raises(ValueError, match="unknown metric"):
+        M.metric_terms("speed", *args)
+
+
+def test_seed_estimate_is_the_mean_over_tasks_of_seed_means() -> None:
+    strata = [[_seed(45, 50), _seed(5, 50)], [_seed(10, 20)]]
+    assert M.seed_estimate(strata) == pytest.approx(((0.9 + 0.1) / 2 + 0.5) / 2)
+
+
+def test_disagreeing_seeds_widen_the_interval_beyond_wilson() -> None:
+    # Two training runs of one method on one task: 45/50 and 5/50. Pooled, 50/100 trials have a
+    # Wilson interval of about [0.40, 0.60]; resampling the runs as well must show that a third
+    # run could land anywhere between the two, so the interval is far wider.
+    est, lo, hi, se = M.seed_bootstrap([[_seed(45, 50), _seed(5, 50)]])
+    w_lo, w_hi = M.wilson_interval(50, 100)
+    assert est == 0.5 and (w_lo, w_hi) == pytest.approx((0.404, 0.596), abs=1e-3)
+    assert hi - lo > 3 * (w_hi - w_lo)
+    assert lo < 0.2 and hi > 0.8 and se > 0.2
+    # Two runs that agree (25/50 each) give an interval close to the per-trial one.
+    est, lo, hi, _ = M.seed_bootstrap([[_seed(25, 50), _seed(25, 50)]])
+    assert est == 0.5 and 0.8 < (hi - lo) / (w_hi - w_lo) < 1.25
+
+
+def test_seed_bootstrap_is_reproducible_and_contains_its_estimate() -> None:
+    strata = [[_seed(30, 50), _seed(20, 50), _seed(40, 50)], [_seed(3, 50)]]
+    a, b = M.seed_bootstrap(strata), M.seed_bootstrap(strata)
+    assert a == b  # fixed resampling seed: tables are byte-reproducible
+    assert a[1] <= a[0] <= a[2]
+
+
+def test_one_seed_bootstrap_matches_a_binomial_interval() -> None:
+    # One seed: BCa over trials. For 25/50 it agrees with Wilson to about 0.02.
+    est, lo, hi, se = M.seed_bootstrap([[_seed(25, 50)]])
+    w_lo, w_hi = M.wilson_interval(25, 50)
+    assert est == 0.5 and lo == pytest.approx(w_lo, abs=0.03) and hi == pytest.approx(w_hi, abs=0.03)
+    assert se == pytest.approx(math.sqrt(0.25 / 50), rel=0.15)
+    # Nothing varies: a zero-width interval; nothing to resample (one trial): NaN bounds.
+    assert M.seed_bootstrap([[_seed(50, 50)]])[:3] == (1.0, 1.0, 1.0)
+    assert all(math.isnan(v) for v in M.seed_bootstrap([[_seed(1, 1)]])[1:])
+    with pytest.raises(ValueError, match="denominator"):
+        M.seed_bootstrap([[(np.ones(2), np.zeros(2))]])
+
+
+def test_seed_sd_and_performance_profile_by_hand() -> None:
+    assert M.seed_sd([0.9, 0.1]) == pytest.approx(math.sqrt(0.32))
+    assert math.isnan(M.seed_sd([0.5])) and math.isnan(M.seed_sd([0.5, None]))
+    prof = M.performance_profile([0.2, 0.5, 0.5, 1.0], [0.0, 0.2, 0.5, 0.9, 1.0])
+    assert prof.tolist() == [1.0, 0.75, 0.25, 0.25, 0.0]  # strictly above each threshold
+    with pytest.raises(ValueError):
+        M.performance_profile([], [0.5])
+
+
+def test_summary_with_two_disagreeing_seeds() -> None:
+    rows = [trial("ssr_ccd", "stack", [1, 4] if t < 9 else [1, 2], t < 9, t, policy_seed=0)
+            for t in range(10)]
+    rows += [trial("ssr_ccd", "stack", [1, 4] if t < 1 else [1, 2], t < 1, t, policy_seed=1)
+             for t in range(10)]
+    cell = S.summarize_trials(pd.DataFrame(rows)).iloc[0]
+    assert (cell.seeds, cell.trials, cell.successes, cell.success_rate) == (2, 20, 10, 0.5)
+    assert cell.seed_values["0"]["success_rate"] == 0.9
+    assert cell.seed_values["1"]["success_rate"] == 0.1
+    assert cell.seed_sd["success_rate"] == pytest.approx(math.sqrt(0.32))
+    w_lo, w_hi = M.wilson_interval(10, 20)
+    assert cell.success_ci_high - cell.success_ci_low > w_hi - w_lo
+    assert cell.progress_se > 0  # the bootstrap's standard error
+
+
+def _imports(module: str) -> set[str]:
+    tree = ast.parse((REPO / "analysis" / f"{module}.py").read_text())
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            out.add(node.module or "")
+            if node.module == "analysis":
+                out |= {f"analysis.{a.name}" for a in node.names}
+    return out
+
+
+def test_metrics_is_pure_and_below_io() -> None:
+    # metrics: numpy, scipy and the standard library only; io builds on it, never the reverse.
+    roots = {name.split(".")[0] for name in _imports("metrics")}
+    assert roots <= {"__future__", "math", "warnings", "typing", "numpy", "scipy"}, roots
+    assert "analysis.metrics" in _imports("io")
+    assert not {"analysis.summary", "analysis.tables"} & _imports("io")

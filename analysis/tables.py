@@ -133,6 +133,10 @@ def paired_comparisons(trials: pd.DataFrame) -> pd.DataFrame:
         A, B = (trials[trials["method"] == m][PAIR_KEY + ["success", "seed"]] for m in (a, b))
         if A.empty or B.empty:
             continue
+        if A.duplicated(PAIR_KEY).any() or B.duplicated(PAIR_KEY).any():
+            warn(f"cannot pair {a} with {b}: several rows share a {tuple(PAIR_KEY)} (two folds "
+                 "with one task?)")
+            continue
         pairs = A.merge(B, on=PAIR_KEY, suffixes=("_a", "_b"))
         if (pairs["seed_a"] != pairs["seed_b"]).any():
             warn(f"{a} vs {b}: {int((pairs['seed_a'] != pairs['seed_b']).sum())} matched trials "

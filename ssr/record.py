@@ -10,7 +10,11 @@ topic                      schema (encoding)                          content
 /live/candidates           foxglove.ImageAnnotations (protobuf)       a point per pair at a_l,
                                                                       plus decision "points"
 /pairs/<k>/demo_color      foxglove.RawImage (protobuf)               pair k's demo heightmap
-/pairs/<k>/rematch         foxglove.ImageAnnotations (protobuf)       a_d -> a_rematch line
+/pairs/<k>/rematch         foxglove.ImageAnnotations (protobuf)       a_d -> a_rematch line (a
+                                                                      ring when CCD = 0)
+/scene                     foxglove.SceneUpdate (protobuf)            block cubes + gripper,
+                                                                      frame "world", per observation
+/log                       foxglove.Log (protobuf)                    a line per step, one at the end
 /decision                  ssr.Decision (jsonschema / json)           the whole decision dict
 /step                      ssr.Step (jsonschema / json)               the step record
 /summary                   ssr.Summary (jsonschema / json)            the per-trial row, LAST
@@ -23,10 +27,14 @@ Metadata records: ``trial``, ``config`` (the resolved config as one JSON string 
 ``json``) and ``provenance``; every other value that is not a ``str`` is JSON-encoded and its key
 is listed in the record's ``_json_keys`` entry so that reading back is exact.
 
-*Time*: ``log_time`` is ``step * STEP_NS + slot`` nanoseconds (observation slot 0, decision slot
-1 ms, step record slot 2 ms; the summary at ``(last step + 1) * STEP_NS``), clamped to never go
-backwards, so ``log_time // STEP_NS`` is the step. ``publish_time`` is the wall clock
-(``time.time_ns()``) when the message was written.
+*Time*: ``log_time`` and ``publish_time`` are the wall clock (``time.time_ns()``, ns since the
+epoch) when the message was written, clamped never to go backwards. Header timestamps equal the
+message's log time, and every annotation's timestamp equals its image's (the observation's for
+``/live/candidates``), so Foxglove's synchronised image panel pairs them. The step is the MCAP
+message ``sequence``: each topic takes one message per step (the final ``/log`` line and the
+summary at last step + 1), and every channel says so in its metadata (``ssr.step=sequence``).
+Records written before this had ``log_time = step * STEP_NS + slot``; the reader takes the step
+from there when a channel lacks that metadata.
 
 Reading: ``read_trial`` (everything, sequential, CRC-checked), ``read_trial_summary`` (the
 per-trial row through the summary section; a few ms per file), ``recover_trial`` (what a
@@ -44,16 +52,19 @@ import platform
 import socket
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.Point2_pb2 import Point2
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -63,8 +74,8 @@ from mcap_protobuf.schema import build_file_descriptor_set
 
 from ssr.provenance import git_commit_cached, sha256_file
 
-STEP_NS = 1_000_000_000
-_SLOT_NS = {"observation": 0, "decision": 1_000_000, "step": 2_000_000}
+STEP_NS = 1_000_000_000   # old records (no STEP_IN_SEQUENCE channel metadata): step = log_time // STEP_NS
+STEP_IN_SEQUENCE = {"ssr.step": "sequence"}   # channel metadata: each message's sequence is its step
 MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "ssr"
 ROW_FIELDS = ("method", "fold", "task", "env", "trial", "seed", "success", "n_actions", "ideal_actions",
@@ -220,11 +231,57 @@ def _pt(px: Any, where: str) -> Point2:
     return Point2(x=float(px[1]) + 0.5, y=float(px[0]) + 0.5)
 
 
+def _ring(centre: Point2, radius: float, n: int = 16) -> list[Point2]:
+    """n points on a circle around ``centre`` (a LINE_LOOP ring: how a zero-length CCD is drawn)."""
+    a = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    return [Point2(x=centre.x + radius * float(np.cos(t)), y=centre.y + radius * float(np.sin(t))) for t in a]
+
+
 def pair_label(pair: Mapping) -> str:
     """Short label for a policy-demo pair, e.g. ``row/demo1 CCD 0.031 m``."""
     ccd = pair.get("ccd")
     ccd_txt = "n/a" if ccd is None or not math.isfinite(ccd) else f"{ccd:.3f} m"
     return f"{pair['policy']}/demo{int(pair['demo'])} CCD {ccd_txt}"
+
+
+def _action_text(action: Any) -> str:
+    if isinstance(action, Mapping) and {"rot", "row", "col"} <= set(action):
+        return f"{action.get('primitive', '')} rot {action['rot']} at (row {action['row']}, col {action['col']})".strip()
+    return "no action"
+
+
+def step_text(step: int, record: Mapping[str, Any], chosen: str | None = None) -> tuple[str, int]:
+    """One line (and a foxglove.Log level) for a step record: what was done, progress before ->
+    after, the transition, and the chosen pair when known. WARNING on a reversal or a failed end."""
+    parts = [f"step {step}: {_action_text(record.get('action'))}"]
+    if record.get("progress_before") is not None or record.get("progress_after") is not None:
+        parts.append(f"progress {record.get('progress_before')} -> {record.get('progress_after')}")
+    for key in ("grasp_success", "place_success"):
+        if record.get(key) is not None:
+            parts.append(f"{key.split('_')[0]} {'ok' if record[key] else 'failed'}")
+    if record.get("transition"):
+        parts.append(f"transition {record['transition']}")
+    if chosen:
+        parts.append(f"chose {chosen}")
+    if record.get("end_reason"):
+        parts.append(f"end: {record['end_reason']}")
+    bad = bool(record.get("reversal")) or record.get("end_reason") not in (None, "success")
+    return "; ".join(parts), (Log.WARNING if bad else Log.INFO)
+
+
+def _vec3(v: Any, n: int, where: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float).reshape(-1)
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{where} must be {n} finite numbers, got {v!r}")
+    return a
+
+
+# Observers: objects with any of open(path, metadata), log_observation, log_decision, log_step,
+# log_scene, log_summary (the writer's signatures) and close(complete: bool). Every TrialWriter
+# forwards its calls to its ``observers`` argument, or to OBSERVERS when that is None (how a
+# sweep streams every trial to a live viewer, see ssr.view.live_view). An observer that raises is
+# dropped with a warning: it never fails the trial.
+OBSERVERS: list[Any] = []
 
 
 class TrialWriter:
@@ -237,11 +294,12 @@ class TrialWriter:
     also keeps the ``.tmp`` and raises RecordError.
 
     chunk_size: bytes per MCAP chunk (a crash loses at most the open chunk); compression:
-    "zstd" (default), "lz4" or "none".
+    "zstd" (default), "lz4" or "none". observers: see OBSERVERS (None: the module's list).
+    Each topic takes at most one message per step (the step is the message's ``sequence``).
     """
 
     def __init__(self, path: str | os.PathLike, metadata: Mapping[str, Any], *, chunk_size: int = 1 << 20,
-                 compression: str = "zstd"):
+                 compression: str = "zstd", observers: Sequence[Any] | None = None):
         if "trial" not in metadata:
             raise ValueError("metadata needs a 'trial' record (method, fold, task, env, trial, seed ...)")
         self.path = Path(path)
@@ -256,9 +314,13 @@ class TrialWriter:
         self._writer: Writer | None = None
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
+        self._topic_step: dict[str, int] = {}
         self._last_t = 0
         self._last_step = -1
+        self._obs_t: tuple[int, int] = (-1, 0)       # (step, log_time) of the last observation
+        self._chosen: tuple[int, str | None] = (-1, None)
         self._summary_written = False
+        self._observers = list(OBSERVERS if observers is None else observers)
 
     # -- context manager
     def __enter__(self) -> "TrialWriter":
@@ -269,6 +331,7 @@ class TrialWriter:
         self._writer.start(profile=PROFILE, library="ssr.record")
         for name, data in self._encoded.items():
             self._writer.add_metadata(name, data)
+        self._notify("open", self.path, self._metadata)
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -277,15 +340,29 @@ class TrialWriter:
         finally:
             self._file.close()
             self._writer = None
+            self._notify("close", exc_type is None and self._summary_written)
         if exc_type is None:
             if not self._summary_written:
                 raise RecordError(f"TrialWriter closed without log_summary(); the partial record stays at {self.tmp_path}")
             os.replace(self.tmp_path, self.path)
 
     # -- plumbing
+    def _notify(self, method: str, *args: Any) -> None:
+        for obs in list(self._observers):
+            fn = getattr(obs, method, None)
+            if fn is None:
+                continue
+            try:
+                fn(*args)
+            except Exception as e:  # a viewer that fails must never fail the trial
+                warnings.warn(f"trial observer {obs!r} raised in {method}() and was dropped: "
+                              f"{type(e).__name__}: {e}", stacklevel=3)
+                self._observers.remove(obs)
+
     def _channel(self, topic: str, cls: type | None) -> int:
         """Channel id for ``topic``: JSON (schema from JSON_SCHEMAS) when ``cls`` is None, else the
-        protobuf class ``cls``."""
+        protobuf class ``cls``. Channel metadata ``ssr.step=sequence`` says that each message's
+        ``sequence`` is its step."""
         if topic in self._channels:
             return self._channels[topic]
         if cls is None:
@@ -296,10 +373,12 @@ class TrialWriter:
             data = build_file_descriptor_set(cls).SerializeToString()
         if key not in self._schemas:
             self._schemas[key] = self._writer.register_schema(name=key, encoding=enc, data=data)
-        self._channels[topic] = self._writer.register_channel(topic, msg_enc, self._schemas[key])
+        self._channels[topic] = self._writer.register_channel(topic, msg_enc, self._schemas[key], STEP_IN_SEQUENCE)
         return self._channels[topic]
 
-    def _time(self, step: int, slot: str) -> int:
+    def _time(self, step: int) -> int:
+        """Check ``step`` and return the log time: the wall clock (ns since the epoch), clamped so
+        that it never goes backwards."""
         if self._writer is None:
             raise RuntimeError("TrialWriter is not open: use it as `with TrialWriter(...) as w:`")
         if self._summary_written:
@@ -309,11 +388,20 @@ class TrialWriter:
         if step < self._last_step:
             raise ValueError(f"step {step} logged after step {self._last_step}: steps must not go backwards")
         self._last_step = int(step)
-        self._last_t = max(self._last_t, int(step) * STEP_NS + _SLOT_NS[slot])
+        self._last_t = max(self._last_t, time.time_ns())
         return self._last_t
 
-    def _add(self, topic: str, t_ns: int, data: bytes, cls: type | None = None) -> None:
-        self._writer.add_message(self._channel(topic, cls), log_time=t_ns, data=data, publish_time=time.time_ns())
+    def _add(self, topic: str, step: int, t_ns: int, data: bytes, cls: type | None = None) -> None:
+        if self._topic_step.get(topic, -1) >= step:
+            raise ValueError(f"{topic} logged twice at step {step}: each topic takes one message per step")
+        self._topic_step[topic] = int(step)
+        self._writer.add_message(self._channel(topic, cls), log_time=t_ns, data=data, publish_time=t_ns,
+                                 sequence=int(step))
+
+    def _log(self, step: int, t_ns: int, text: str, level: int) -> None:
+        msg = Log(level=level, message=text, name="ssr.trial")
+        msg.timestamp.FromNanoseconds(t_ns)
+        self._add("/log", step, t_ns, msg.SerializeToString(), Log)
 
     # -- public API
     def log_observation(self, step: int, color: np.ndarray, height: np.ndarray) -> None:
@@ -323,17 +411,21 @@ class TrialWriter:
             raise ValueError(f"color must be (px, px, 3) uint8, got {color.shape} {color.dtype}")
         if height.shape != color.shape[:2]:
             raise ValueError(f"height must be {color.shape[:2]} like color, got {height.shape}")
-        t = self._time(step, "observation")
-        self._add("/live/color", t, _raw_image(color, "rgb8", t), RawImage)
-        self._add("/live/depth", t, _raw_image(height.astype("<f4"), "32FC1", t), RawImage)
+        t = self._time(step)
+        self._add("/live/color", step, t, _raw_image(color, "rgb8", t), RawImage)
+        self._add("/live/depth", step, t, _raw_image(height.astype("<f4"), "32FC1", t), RawImage)
+        self._obs_t = (int(step), t)
+        self._notify("log_observation", step, color, height)
 
     def log_decision(self, step: int, decision: Mapping[str, Any]) -> None:
         """The decision dict as JSON on /decision; ``pairs`` and ``points`` also as images and
         annotations (module docstring). ``demo_color`` arrays are replaced in the JSON by
-        ``demo_color_topic``."""
-        t = self._time(step, "decision")
+        ``demo_color_topic``. Annotation timestamps equal their image's: the live observation's
+        for /live/candidates, the demo image's for /pairs/<k>/rematch."""
+        t = self._time(step)
         if "step" in decision and decision["step"] != step:
             raise ValueError(f"decision['step']={decision['step']} disagrees with step={step}")
+        live_t = self._obs_t[1] if self._obs_t[0] == step else t
         record = dict(decision)
         pairs = list(decision.get("pairs") or [])
         chosen = decision.get("chosen")
@@ -350,16 +442,23 @@ class TrialWriter:
             if demo.ndim != 3 or demo.shape[2] != 3 or demo.dtype != np.uint8:
                 raise ValueError(f"{where}.demo_color must be (px, px, 3) uint8, got {demo.shape} {demo.dtype}")
             topic = f"/pairs/{k}/demo_color"
-            self._add(topic, t, _raw_image(demo, "rgb8", t), RawImage)
+            self._add(topic, step, t, _raw_image(demo, "rgb8", t), RawImage)
             rematch, a_d = ImageAnnotations(), _pt(pair["a_d_px"], f"{where}.a_d_px")
             colour = _CHOSEN if hot else _NORMAL
             if pair.get("a_rematch_px") is not None:
-                rematch.points.add(type=PointsAnnotation.LINE_LIST, thickness=_THICK[hot], outline_color=colour,
-                                   points=[a_d, _pt(pair["a_rematch_px"], f"{where}.a_rematch_px")])
+                a_r = _pt(pair["a_rematch_px"], f"{where}.a_rematch_px")
+                if (a_r.x, a_r.y) == (a_d.x, a_d.y):   # CCD 0: a ring, not an invisible zero-length line
+                    rematch.points.add(type=PointsAnnotation.LINE_LOOP, thickness=_THICK[hot], outline_color=colour,
+                                       points=_ring(a_d, 2.0))
+                else:
+                    rematch.points.add(type=PointsAnnotation.LINE_LIST, thickness=_THICK[hot], outline_color=colour,
+                                       points=[a_d, a_r])
             rematch.points.add(type=PointsAnnotation.POINTS, thickness=2 * _THICK[hot], outline_color=colour,
                                points=[a_d])
             rematch.texts.add(position=a_d, text=pair_label(pair), font_size=8.0, text_color=colour)
-            self._add(f"/pairs/{k}/rematch", t, rematch.SerializeToString(), ImageAnnotations)
+            for ann in (*rematch.points, *rematch.texts):
+                ann.timestamp.FromNanoseconds(t)
+            self._add(f"/pairs/{k}/rematch", step, t, rematch.SerializeToString(), ImageAnnotations)
             candidates.points.add(type=PointsAnnotation.POINTS, thickness=2 * _THICK[hot], outline_color=colour,
                                   points=[_pt(pair["a_l_px"], f"{where}.a_l_px")])
             json_pairs.append({**{k2: v for k2, v in pair.items() if k2 != "demo_color"}, "demo_color_topic": topic})
@@ -368,29 +467,62 @@ class TrialWriter:
             candidates.points.add(type=PointsAnnotation.POINTS, thickness=4.0, outline_color=_POINTS, points=[p])
             if point.get("label"):
                 candidates.texts.add(position=p, text=str(point["label"]), font_size=8.0, text_color=_POINTS)
+        for ann in (*candidates.points, *candidates.texts):
+            ann.timestamp.FromNanoseconds(live_t)
         if pairs:
             record["pairs"] = json_pairs
         if len(candidates.points):
-            self._add("/live/candidates", t, candidates.SerializeToString(), ImageAnnotations)
-        self._add("/decision", t, _dumps({**record, "step": int(step)}))
+            self._add("/live/candidates", step, t, candidates.SerializeToString(), ImageAnnotations)
+        self._add("/decision", step, t, _dumps({**record, "step": int(step)}))
+        self._chosen = (int(step), pair_label(pairs[int(chosen)]) if pairs and chosen is not None else None)
+        self._notify("log_decision", step, decision)
 
     def log_step(self, step: int, record: Mapping[str, Any]) -> None:
         """The step record (action, primitive, progress before/after, grasp result, reversal,
-        timings ...) as JSON on /step, with ``step`` added."""
-        t = self._time(step, "step")
+        timings ...) as JSON on /step, with ``step`` added, and one line of it as foxglove.Log on /log."""
+        t = self._time(step)
         if "step" in record and record["step"] != step:
             raise ValueError(f"record['step']={record['step']} disagrees with step={step}")
-        self._add("/step", t, _dumps({**record, "step": int(step)}))
+        self._add("/step", step, t, _dumps({**record, "step": int(step)}))
+        text, level = step_text(int(step), record, self._chosen[1] if self._chosen[0] == step else None)
+        self._log(step, t, text, level)
+        self._notify("log_step", step, record)
+
+    def log_scene(self, step: int, entities: Mapping[str, Sequence[tuple[Any, Any, Any]]]) -> None:
+        """The 3D scene as foxglove.SceneUpdate on /scene (frame "world", metres): one SceneEntity
+        per key of ``entities`` ({id: [(pose [x, y, z, qx, qy, qz, qw], size [sx, sy, sz] full
+        extents, rgba 0..1), ...]}, as from :func:`ssr.world.boxes.scene_boxes`), each box a cube.
+        Log it with each observation, so that the scene after every step is in the record."""
+        t = self._time(step)
+        update = SceneUpdate()
+        for name, boxes in entities.items():
+            ent = update.entities.add(frame_id="world", id=str(name))
+            ent.timestamp.FromNanoseconds(t)
+            for i, (pose, size, rgba) in enumerate(boxes):
+                where = f"entities[{name!r}][{i}]"
+                pose, size, rgba = _vec3(pose, 7, f"{where} pose"), _vec3(size, 3, f"{where} size"), _vec3(rgba, 4, f"{where} rgba")
+                cube = ent.cubes.add()
+                cube.pose.position.x, cube.pose.position.y, cube.pose.position.z = pose[:3]
+                cube.pose.orientation.x, cube.pose.orientation.y, cube.pose.orientation.z, cube.pose.orientation.w = pose[3:]
+                cube.size.x, cube.size.y, cube.size.z = size
+                cube.color.r, cube.color.g, cube.color.b, cube.color.a = rgba
+        self._add("/scene", step, t, update.SerializeToString(), SceneUpdate)
+        self._notify("log_scene", step, entities)
 
     def log_summary(self, summary: Mapping[str, Any]) -> None:
         """The per-trial row (ROW_FIELDS required, plus end_reason etc.) as JSON on /summary, the
-        last message of the file."""
+        last message of the file (a foxglove.Log line of it just before)."""
         missing = [k for k in ROW_FIELDS if k not in summary]
         if missing:
             raise ValueError(f"summary lacks row fields: {', '.join(missing)}")
-        t = self._time(self._last_step + 1, "observation")
-        self._add("/summary", t, _dumps(summary))
+        step = self._last_step + 1
+        t = self._time(step)
+        ok = bool(summary.get("success"))
+        self._log(step, t, f"trial {'succeeded' if ok else 'failed'}: {summary.get('n_actions')} actions, max progress "
+                           f"{summary.get('max_progress')}, end {summary.get('end_reason')}", Log.INFO if ok else Log.WARNING)
+        self._add("/summary", step, t, _dumps(summary))
         self._summary_written = True
+        self._notify("log_summary", summary)
 
 
 # ------------------------------------------------------------------------------------- reader
@@ -488,7 +620,7 @@ def read_trial(path: str | os.PathLike, recover: bool = False, images: bool = Tr
 def _take_message(out: TrialRecord, ch: Channel, rec: Message, schemas: dict[int, Schema],
                   decoders: dict[int, Any], factory: DecoderFactory, images: bool) -> None:
     """Decode one message into ``out`` (JSON lists / summary, images, annotations)."""
-    step = rec.log_time // STEP_NS
+    step = rec.sequence if ch.metadata.get("ssr.step") == "sequence" else rec.log_time // STEP_NS
     if ch.message_encoding == "json":
         value = json.loads(rec.data)
         if ch.topic == "/step":

@@ -12,6 +12,7 @@ from pathlib import Path
 from ssr.config import TASKS, EnvCfg, Profile
 from ssr.record import TrialWriter
 from ssr.world import tasks
+from ssr.world.boxes import scene_boxes
 from ssr.world.env import BlockWorld
 
 
@@ -67,6 +68,7 @@ def run_trial(method: str, policy, fold: str, trial: int, profile: Profile, env_
             step, res = 0, None
             while res is None or not res.done:
                 rec.log_observation(step, obs.color, obs.height)
+                rec.log_scene(step, scene_boxes(world.scene))
                 t0 = time.perf_counter()
                 action, decision = policy.act(obs)
                 t_decide = time.perf_counter() - t0
@@ -83,6 +85,7 @@ def run_trial(method: str, policy, fold: str, trial: int, profile: Profile, env_
                                     "timings": {"decision_s": t_decide, **res.timings}})
                 obs, step = res.obs, step + 1
             rec.log_observation(step, obs.color, obs.height)
+            rec.log_scene(step, scene_boxes(world.scene))
             seq = progress[1:]
             summary = {"method": method, "fold": fold, "task": fold, "env": env_cfg.name, "trial": int(trial),
                        "seed": seed, "success": bool(res.success), "n_actions": world.n_actions,

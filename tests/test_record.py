@@ -79,7 +79,7 @@ def test_roundtrip_everything(trial_file, trial):
     prov = rec.metadata["provenance"]
     assert prov["checkpoints"] == {"row": "ab" * 32} and prov["git_commit"]
     assert {"numpy", "torch", "pybullet", "mcap", "rerun-sdk"} <= set(prov["packages"]) and prov["python"]
-    assert rec.n_messages == N_STEPS * (2 + 2 * N_PAIRS + 3) + 1
+    assert rec.n_messages == N_STEPS * (2 + 2 * N_PAIRS + 4) + 2   # + a /log line per step and at the end
     assert rec.summary == SUMMARY
     for s, (st, got_step, got_dec) in enumerate(zip(trial["steps"], rec.steps, rec.decisions, strict=True)):
         assert got_step["step"] == s and got_step["action"] == st["step"]["action"]
@@ -140,8 +140,9 @@ def test_channels_schemas_and_summary_last(trial_file):
         msgs = list(reader.iter_messages(log_time_order=False))
         times = [m.log_time for _, _, m in msgs]
         assert times == sorted(times)
-        assert msgs[-1][1].topic == "/summary" and times[-1] == N_STEPS * R.STEP_NS
-        assert all(m.log_time // R.STEP_NS == json.loads(m.data)["step"] for _, c, m in msgs if c.topic == "/step")
+        assert msgs[-1][1].topic == "/summary" and msgs[-1][2].sequence == N_STEPS
+        assert all(m.sequence == json.loads(m.data)["step"] for _, c, m in msgs if c.topic in ("/step", "/decision"))
+        assert all(c.metadata == {"ssr.step": "sequence"} for _, c, _ in msgs)
     images = R.read_trial(trial_file).images
     assert set(images) == {"/live/color", "/live/depth", "/pairs/0/demo_color", "/pairs/1/demo_color"}
     from mcap_protobuf.decoder import DecoderFactory
@@ -285,7 +286,7 @@ def test_module_cli_runs(trial_file):
     res = subprocess.run([sys.executable, "-m", "ssr.record", "info", str(trial_file)], capture_output=True,
                          text=True, timeout=60, cwd=Path(__file__).resolve().parent.parent)
     assert res.returncode == 0, res.stderr
-    assert "complete; 28 messages" in res.stdout
+    assert "complete; 32 messages" in res.stdout
 
 
 def test_rerun_mcap_check(trial_file, truncated):

@@ -220,7 +220,7 @@ def encode(frames: Sequence[np.ndarray], mp4_path: str | Path, fps: float = 2.0)
         st = box.add_stream(codec, rate=Fraction(fps).limit_denominator(1000))
         st.width, st.height, st.pix_fmt = w, h, "yuv420p"
         if codec == "libx264":
-            st.options = {"crf": "20"}
+            st.options = {"crf": "20", "preset": "veryfast"}
         for f in frames:
             for pkt in st.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(f), format="rgb24")):
                 box.mux(pkt)

@@ -242,6 +242,23 @@ def write_trial_video(mcap_path: str | Path, mp4_path: str | Path, fps: float = 
     return encode(frames, mp4_path, fps)
 
 
+def write_frame_png(mcap_path: str | Path, png_path: str | Path, step: int = 0) -> Path:
+    """One frame (the view of step ``step``) of a trial as a PNG: a thumbnail, or a figure."""
+    from ssr.view import load
+
+    (trial,) = load([mcap_path])
+    frames, _ = trial_frames(trial)
+    views = steps(trial)
+    at = [v.step for v in views]
+    if step not in at:
+        raise ValueError(f"{mcap_path}: no step {step} (it has steps {at[0]}..{at[-1]})" if at else
+                         f"{mcap_path}: the record has no steps")
+    png_path = Path(png_path)
+    png_path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(frames[at.index(step)]).save(png_path, optimize=True)
+    return png_path
+
+
 def write_videos(files: Sequence[Path], out: str | Path, fps: float = 2.0, roots: Sequence[str | Path] = ()) -> list[Path]:
     """``out`` ending in .mp4: the one trial in ``files`` to that file. Otherwise a folder: one
     mp4 per trial, at the record's path relative to the folder it was found under in ``roots``

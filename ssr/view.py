@@ -1,15 +1,15 @@
 """Trial records in Rerun, with the Fig. 5 rematch view; trial videos.
 
     python -m ssr.view PATH [PATH ...] [--method M] [--fold F] [--env E] [--seed K] [--trial N]
-                       [--failed | --succeeded] [--save OUT.rrd | --video OUT.mp4|DIR]
+                       [--failed | --succeeded] [--save OUT.rrd | --video OUT.mp4|DIR | --png OUT.png --step K]
 
 PATH: trial ``.mcap`` records or folders searched recursively for them (a sweep's
 ``OUT/<method>/<fold>/trial_NNN.mcap``, ``OUT/<method>/<fold>/s<k>/trial_NNN.mcap``, ...). The
 filters keep the matching trials (``--seed``: the policy seed, from a ``s<k>`` folder or a
 ``policy_seed`` field; ``--failed``: not successful, unfinished trials included). Without
 ``--save``/``--video`` a viewer is spawned; ``--save`` writes an .rrd headless; ``--video`` writes
-an mp4 per trial (:mod:`ssr.video`). A missing path, a non-MCAP file or no match is one line on
-stderr and exit status 2.
+an mp4 per trial and ``--png`` one step's frame of one trial (:mod:`ssr.video`). A missing path,
+a non-MCAP file or no match is one line on stderr and exit status 2.
 
 Each trial is logged under ``P = /<method>/<fold>[/<env>][/s<k>]/trial_NNN`` on the sequence
 timeline ``step`` (image coordinates, see :mod:`ssr.fig5`):
@@ -538,6 +538,8 @@ def main(argv: list[str] | None = None) -> int:
     out = ap.add_mutually_exclusive_group()
     out.add_argument("--save", metavar="OUT.rrd", help="write an .rrd instead of spawning the viewer")
     out.add_argument("--video", metavar="OUT", help="write OUT.mp4 (one trial) or one mp4 per trial into folder OUT")
+    out.add_argument("--png", metavar="OUT.png", help="write the video frame of one step (--step) of one trial")
+    ap.add_argument("--step", type=int, default=0, help="the step for --png (default 0)")
     ap.add_argument("--fps", type=float, default=2.0, help="video frames (steps) per second (default 2)")
     args = ap.parse_args(argv)
     try:
@@ -546,6 +548,12 @@ def main(argv: list[str] | None = None) -> int:
             from ssr.video import write_videos
             for p in write_videos(files, args.video, fps=args.fps, roots=args.paths):
                 print(p)
+            return 0
+        if args.png:
+            from ssr.video import write_frame_png
+            if len(files) != 1:
+                raise ViewError(f"--png {args.png}: {len(files)} trials match; narrow it to one")
+            print(write_frame_png(files[0], args.png, args.step))
             return 0
         if args.save:
             print(convert(files, args.save))

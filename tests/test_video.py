@@ -4,7 +4,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+from PIL import Image
 
 av = pytest.importorskip("av")
 sys.path.insert(0, str(Path(__file__).parent))
@@ -44,6 +46,10 @@ def test_frame_draws_the_marks_at_the_layout_positions(tmp_path):
     demo = trial.images["/pairs/0/demo_color"][1]
     assert tuple(f[at((10.5, 12.5))]) == tuple(demo[12, 10])                    # demo pixel (12, 10), unmarked there
     assert tuple(f[at((lay.live_x0 + 10.5, 14.5))]) == tuple(trial.images["/live/color"][1][14, 10])
+    png = tmp_path / "f.png"
+    assert view.main([str(a), "--png", str(png), "--step", "1"]) == 0
+    assert np.array_equal(np.asarray(Image.open(png).convert("RGB")), f)      # the same frame, lossless
+    assert view.main([str(a), "--png", str(png), "--step", "9"]) == 2           # no such step
 
 
 def test_cli_video_folder_writes_one_per_trial(tmp_path, capsys):

@@ -535,7 +535,8 @@ class TrialRecord:
     metadata: {record name: decoded dict}; steps / decisions: JSON dicts in log order (each with
     "step"); summary: the per-trial row or None; images: {topic: {step: array}} with
     (px, px, 3) uint8 for rgb8 and (px, px) float32 metres for 32FC1 (empty when not asked for);
-    annotations: {topic: {step: foxglove ImageAnnotations}}; complete: the file was finished and
+    annotations: {topic: {step: decoded protobuf}} for the other protobuf channels
+    (ImageAnnotations; SceneUpdate on /scene; Log on /log); complete: the file was finished and
     its last message is the summary; n_messages: messages read; error: why reading stopped early.
     """
 

@@ -31,6 +31,7 @@ DIM = (150, 150, 150)
 MATCH_RGB = {True: (60, 200, 90), False: (255, 200, 0)}
 REMATCH_RGB = {True: (70, 150, 255), False: (255, 90, 200)}
 ACTION_RGB = (255, 40, 40)
+POINTS_RGB = (255, 60, 200)
 PAD = 10
 
 
@@ -162,12 +163,16 @@ class FrameRenderer:
         cap = f"Fig. 5: demo | live   {chosen.label}   {chosen.ccd_text}" if chosen else "Fig. 5: no policy-demo pairs"
         d.text((self.cols[0], cy), cap, fill=FG, font=self.f_cap)
         x = self.cols[0]
-        for text, colour in (("o a_d", (255, 255, 255)), ("a_d -> a_l (match)", MATCH_RGB[True]),
+        for text, colour in () if chosen is None else (("o a_d", (255, 255, 255)), ("a_d -> a_l (match)", MATCH_RGB[True]),
                              ("a_l -> a_rematch (rematch)", REMATCH_RGB[True]), ("CCD = |a_d - a_rematch|, ring if 0", DIM)):
             d.text((x, cy + 18), text, fill=colour, font=self.f_small)
             x += int(d.textlength(text, font=self.f_small)) + 12
         action = (sv.record or {}).get("action")
         img.paste(_up(sv.color, s, self.px), (self.cols[1], y))
+        for q in (sv.decision or {}).get("points") or []:       # non-SSR methods' scored points
+            if q.get("px") is not None:
+                px_, py_ = self.cols[1] + s * (q["px"][1] + 0.5), y + s * (q["px"][0] + 0.5)
+                d.ellipse([px_ - 3, py_ - 3, px_ + 3, py_ + 3], fill=POINTS_RGB)
         _action_overlay(img, (self.cols[1], y), action, self.n_rot, self.jaw_px, s)
         d.text((self.cols[1], cy), "live colour + action", fill=FG, font=self.f_cap)
         img.paste(_up(None if sv.height is None else _heat(sv.height, self.vmax), s, self.px), (self.cols[2], y))

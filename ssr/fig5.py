@@ -148,10 +148,12 @@ def decision_marks(decision: Mapping[str, Any], layout: Layout) -> list[PairMark
     pairs = list(decision.get("pairs") or [])
     chosen = decision.get("chosen")
     rk = ranks(pairs)
-    return [pair_marks(p, layout, chosen=chosen is not None and k == int(chosen), rank=rk[k]) for k, p in enumerate(pairs)]
+    return [pair_marks(p, layout, chosen=chosen is not None and k == int(chosen), rank=rk[k])
+            for k, p in enumerate(pairs)]
 
 
-def action_jaw(action: Mapping[str, Any], n_rotations: int | None, length_px: float) -> tuple[np.ndarray, np.ndarray | None]:
+def action_jaw(action: Mapping[str, Any], n_rotations: int | None,
+               length_px: float) -> tuple[np.ndarray, np.ndarray | None]:
     """The executed action in image coordinates: its pixel centre (2,) and, when the number of
     rotations is known, the (2, 2) jaw line of ``length_px`` through it along the gripper yaw
     2 pi rot / R (jaws close along the gripper's x; image x = world x, image y = world y)."""

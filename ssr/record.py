@@ -246,7 +246,8 @@ def pair_label(pair: Mapping) -> str:
 
 def _action_text(action: Any) -> str:
     if isinstance(action, Mapping) and {"rot", "row", "col"} <= set(action):
-        return f"{action.get('primitive', '')} rot {action['rot']} at (row {action['row']}, col {action['col']})".strip()
+        where = f"(row {action['row']}, col {action['col']})"
+        return f"{action.get('primitive', '')} rot {action['rot']} at {where}".strip()
     return "no action"
 
 
@@ -500,10 +501,12 @@ class TrialWriter:
             ent.timestamp.FromNanoseconds(t)
             for i, (pose, size, rgba) in enumerate(boxes):
                 where = f"entities[{name!r}][{i}]"
-                pose, size, rgba = _vec3(pose, 7, f"{where} pose"), _vec3(size, 3, f"{where} size"), _vec3(rgba, 4, f"{where} rgba")
+                pose, size = _vec3(pose, 7, f"{where} pose"), _vec3(size, 3, f"{where} size")
+                rgba = _vec3(rgba, 4, f"{where} rgba")
                 cube = ent.cubes.add()
-                cube.pose.position.x, cube.pose.position.y, cube.pose.position.z = pose[:3]
-                cube.pose.orientation.x, cube.pose.orientation.y, cube.pose.orientation.z, cube.pose.orientation.w = pose[3:]
+                p, q = cube.pose.position, cube.pose.orientation
+                p.x, p.y, p.z = pose[:3]
+                q.x, q.y, q.z, q.w = pose[3:]
                 cube.size.x, cube.size.y, cube.size.z = size
                 cube.color.r, cube.color.g, cube.color.b, cube.color.a = rgba
         self._add("/scene", step, t, update.SerializeToString(), SceneUpdate)
@@ -518,8 +521,9 @@ class TrialWriter:
         step = self._last_step + 1
         t = self._time(step)
         ok = bool(summary.get("success"))
-        self._log(step, t, f"trial {'succeeded' if ok else 'failed'}: {summary.get('n_actions')} actions, max progress "
-                           f"{summary.get('max_progress')}, end {summary.get('end_reason')}", Log.INFO if ok else Log.WARNING)
+        text = (f"trial {'succeeded' if ok else 'failed'}: {summary.get('n_actions')} actions, max progress "
+                f"{summary.get('max_progress')}, end {summary.get('end_reason')}")
+        self._log(step, t, text, Log.INFO if ok else Log.WARNING)
         self._add("/summary", step, t, _dumps(summary))
         self._summary_written = True
         self._notify("log_summary", summary)

@@ -163,8 +163,9 @@ class FrameRenderer:
         cap = f"Fig. 5: demo | live   {chosen.label}   {chosen.ccd_text}" if chosen else "Fig. 5: no policy-demo pairs"
         d.text((self.cols[0], cy), cap, fill=FG, font=self.f_cap)
         x = self.cols[0]
-        for text, colour in () if chosen is None else (("o a_d", (255, 255, 255)), ("a_d -> a_l (match)", MATCH_RGB[True]),
-                             ("a_l -> a_rematch (rematch)", REMATCH_RGB[True]), ("CCD = |a_d - a_rematch|, ring if 0", DIM)):
+        legend = (("o a_d", (255, 255, 255)), ("a_d -> a_l (match)", MATCH_RGB[True]),
+                  ("a_l -> a_rematch (rematch)", REMATCH_RGB[True]), ("CCD = |a_d - a_rematch|, ring if 0", DIM))
+        for text, colour in () if chosen is None else legend:
             d.text((x, cy + 18), text, fill=colour, font=self.f_small)
             x += int(d.textlength(text, font=self.f_small)) + 12
         action = (sv.record or {}).get("action")
@@ -181,7 +182,8 @@ class FrameRenderer:
         img.paste(_up(sv.after, s, self.px), (self.cols[3], y))
         d.text((self.cols[3], cy), "after the action", fill=FG, font=self.f_cap)
         if marks:
-            d.text((PAD, self.grid_y - 18), "every policy-demo pair (demo | live) with its score: CCD, L2CD, rank (#1 is chosen)",
+            d.text((PAD, self.grid_y - 18),
+                   "every policy-demo pair (demo | live) with its score: CCD, L2CD, rank (#1 is chosen)",
                    fill=DIM, font=self.f_cap)
         for i, m in enumerate(marks):
             gx = PAD + (i % self.grid_cols) * self.cell_w
@@ -191,7 +193,8 @@ class FrameRenderer:
                 d.rectangle([gx - 3, gy - 3, gx + lay.size[0] * self.small + 2, gy + self.px * self.small + 2],
                             outline=MATCH_RGB[False], width=2)
             for j, text in enumerate((m.label + (" (chosen)" if m.chosen else ""), m.score_text)):
-                d.text((gx, gy + self.px * self.small + 3 + 14 * j), text, fill=FG if m.chosen else DIM, font=self.f_small)
+                d.text((gx, gy + self.px * self.small + 3 + 14 * j), text, fill=FG if m.chosen else DIM,
+                       font=self.f_small)
         return np.asarray(img)
 
 
@@ -264,7 +267,8 @@ def write_frame_png(mcap_path: str | Path, png_path: str | Path, step: int = 0) 
     return png_path
 
 
-def write_videos(files: Sequence[Path], out: str | Path, fps: float = 2.0, roots: Sequence[str | Path] = ()) -> list[Path]:
+def write_videos(files: Sequence[Path], out: str | Path, fps: float = 2.0,
+                 roots: Sequence[str | Path] = ()) -> list[Path]:
     """``out`` ending in .mp4: the one trial in ``files`` to that file. Otherwise a folder: one
     mp4 per trial, at the record's path relative to the folder it was found under in ``roots``
     (else its file name), with .mp4 for .mcap."""

@@ -270,7 +270,8 @@ class TrialLogger:
         hot = [m.chosen for m in marks]
         if pairs:
             rec.log(f"{self.p}/live/candidates", rr.Points2D(
-                [m.a_l - [self.layout.live_x0, 0] for m in marks], colors=[CHOSEN_RGB if h else NORMAL_RGB for h in hot],
+                [m.a_l - [self.layout.live_x0, 0] for m in marks],
+                colors=[CHOSEN_RGB if h else NORMAL_RGB for h in hot],
                 radii=[2 * r if h else r for h in hot], labels=[m.label if h else "" for m, h in zip(marks, hot)]))
         else:
             rec.log(f"{self.p}/live/candidates", rr.Clear(recursive=False))
@@ -314,8 +315,9 @@ class TrialLogger:
             if isinstance(action, Mapping) and {"row", "col", "rot"} <= set(action):
                 length = (self.block_size_m / (0.448 / self.layout.px)) if self.block_size_m and self.layout else 6.0
                 c, jaw = action_jaw(action, self.n_rotations, length)
-                rec.log(f"{self.p}/{view}/action/point", rr.Points2D([c], colors=[ACTION_RGB], radii=2 * self._radius(),
-                                                                    labels=[f"{action.get('primitive', '')} rot {action['rot']}"]))
+                label = f"{action.get('primitive', '')} rot {action['rot']}"
+                rec.log(f"{self.p}/{view}/action/point",
+                        rr.Points2D([c], colors=[ACTION_RGB], radii=2 * self._radius(), labels=[label]))
                 rec.log(f"{self.p}/{view}/action/jaw", rr.LineStrips2D([jaw], colors=[ACTION_RGB], radii=self._radius())
                         if jaw is not None else rr.Clear(recursive=False))
             else:

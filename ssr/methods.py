@@ -42,6 +42,27 @@ def _ssr(mode: str):
     return build
 
 
+def _ssr_ft(mode: str):
+    def build(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int = 0, finetune: str = "all",
+              checkpoint_dir=None, **opts):
+        from ssr.checkpoints import sha256_file
+        from ssr.demos import demo_path, load_demos
+        from ssr.policy import SSRPolicy
+        from ssr.spotq.finetune import load_finetuned
+
+        n = profile.eval.n_demos
+        demos = load_demos(fold, profile.name, n)
+        shas = [sha256_file(demo_path(fold, profile.name, i)) for i in range(n)]
+        embedders = [load_finetuned(b, fold, profile.name, checkpoint_dir, policy_seed, finetune, shas)
+                     for b in other_tasks(fold)]
+        policy = SSRPolicy(embedders, demos, mode, _place_dilation(fold), profile.world.n_rotations,
+                           profile.world.heightmap_px, **opts)
+        policy.train_steps = sum(e.train_steps for e in embedders)  # fine-tuning steps on the fold's demos
+        policy.annotated_actions = sum(d.annotated_actions for d in demos)
+        return policy
+    return build
+
+
 def _spot_q(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int = 0, **opts):
     from ssr.spotq.policy import SpotQPolicy, load_spotq
 
@@ -73,6 +94,8 @@ def _random(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int = 0, 
 METHODS: dict[str, Callable] = {
     "ssr_ccd": _ssr("ccd"),
     "ssr_l2cd": _ssr("l2cd"),
+    "ssr_ccd_ft": _ssr_ft("ccd"),
+    "ssr_l2cd_ft": _ssr_ft("l2cd"),
     "spot_q": _spot_q,
     "transporter": _transporter,
     "oracle": _oracle,

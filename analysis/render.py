@@ -34,7 +34,7 @@ TITLES = {
     "comparisons": "Paired exact McNemar tests on success (Holm-adjusted)",
 }
 _RESULT_METRICS = ("trials", "successes", "seeds", "success_rate", "action_efficiency",
-                   "progress", "progress_se", "recovery", "reversal_trials", "recovered")
+                   "progress", "progress_se", "recovery", "reversal_trials", "recovered", "tie_rate")
 _COST_METRICS = ("train_steps", "annotated_actions") + paper.EFFICIENCY_KEYS
 _CMP_METRICS = ("pairs", "seeds", "success_a", "success_b", "b10", "b01", "p", "p_holm")
 _CI = {"success_rate": "success", "action_efficiency": "action_efficiency",
@@ -87,7 +87,8 @@ def _result_cells(row: dict) -> dict:
                                  + _vs(row, "action_efficiency", f2),
             "Progress": f"{f2(row['progress'])} ± {f2(row['progress_se'])}"
                         + _vs(row, "progress", f2, se=True),
-            "Recoveries": rec + _vs(row, "recovery", f2)}
+            "Recoveries": rec + _vs(row, "recovery", f2),
+            "Tie Rate": f2(row["tie_rate"]) if _finite(row.get("tie_rate")) else "–"}
 
 
 def _cost_cells(row: dict) -> dict:

@@ -16,6 +16,9 @@ tasks. Either may hold several policy seeds (training runs). Values (``analysis.
   seed ran); ``seed_sd``: {metric: SD over seeds} (None with one seed). ``seeds``: how many.
 - Recovery averages the tasks (and seeds) that have one; it is NaN when none has.
 - Costs (train_steps, annotated_actions) are means over trials.
+- ``tie_rate``: the share of SSR decisions with more than one policy-demo pair at the minimum
+  score (sum of ``tied_decisions`` / sum of ``pair_decisions`` over the trials); NaN for
+  methods without pair decisions and for rows that predate these columns.
 """
 from __future__ import annotations
 
@@ -35,7 +38,7 @@ SUMMARY_COLUMNS = (
     "success_ci_low", "success_ci_high", "action_efficiency", "action_efficiency_ci_low",
     "action_efficiency_ci_high", "progress", "progress_se", "reversal_trials", "recovered",
     "recovery", "recovery_ci_low", "recovery_ci_high", "train_steps", "annotated_actions",
-    "seed_values", "seed_sd")
+    "tie_rate", "seed_values", "seed_sd")
 
 
 def _ci_names(metric: str) -> tuple[str, str]:
@@ -70,7 +73,8 @@ def summarize_group(by_task: dict[str, pd.DataFrame]) -> dict:
                      reversal_trials=int(allrows["had_reversal"].sum()),
                      recovered=int((allrows["success"] & allrows["had_reversal"]).sum()),
                      train_steps=float(allrows["train_steps"].mean()),
-                     annotated_actions=float(allrows["annotated_actions"].mean()))
+                     annotated_actions=float(allrows["annotated_actions"].mean()),
+                     tie_rate=tie_rate(allrows))
     for m in metrics.RATE_METRICS:
         strata = [[terms[m] for terms in seeds.values() if terms[m] is not None]
                   for seeds in per.values()]
@@ -108,6 +112,15 @@ def summarize_group(by_task: dict[str, pd.DataFrame]) -> dict:
     out["seed_sd"] = {m: _nan_none(metrics.seed_sd([values[str(s)][m] for s in seeds]))
                       for m in metrics.RATE_METRICS}
     return out
+
+
+def tie_rate(rows: pd.DataFrame) -> float:
+    """Share of pair decisions with a tie at the minimum over ``rows`` (NaN when none recorded)."""
+    if "tied_decisions" not in rows.columns or "pair_decisions" not in rows.columns:
+        return math.nan
+    tied = pd.to_numeric(rows["tied_decisions"], errors="coerce").fillna(0).sum()
+    total = pd.to_numeric(rows["pair_decisions"], errors="coerce").fillna(0).sum()
+    return float(tied / total) if total > 0 else math.nan
 
 
 def _progress_se(by_task: dict[str, pd.DataFrame]) -> float:

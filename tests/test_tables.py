@@ -549,3 +549,13 @@ def test_committed_cpu_results_still_build(tmp_path, capsys) -> None:
     assert sorted(os.listdir(tmp_path)) == sorted(
         ["tables.json", "table2.json", "table4.json", "table5.json", "comparisons.json",
          "figure6.png", "profiles.png"])
+
+
+def test_tie_rate_pools_tied_over_pair_decisions():
+    import math
+    import pandas as pd
+    from analysis.summary import tie_rate
+    rows = pd.DataFrame({"tied_decisions": [1, 2, 0], "pair_decisions": [10, 10, 0]})
+    assert tie_rate(rows) == pytest.approx(3 / 20)
+    assert math.isnan(tie_rate(pd.DataFrame({"success": [True]})))           # older rows: no column
+    assert math.isnan(tie_rate(pd.DataFrame({"tied_decisions": [0], "pair_decisions": [0]})))

@@ -558,8 +558,8 @@ def plot_curve(path: Path, rows: list[dict], title: str, window: int = 20) -> No
     import matplotlib.pyplot as plt
 
     def series(key: str) -> tuple[np.ndarray, np.ndarray]:
-        got = [(r["actions"], r[key]) for r in rows if r.get("actions") is not None
-               and r.get(key) is not None and np.isfinite(float(r[key]))]
+        got = [(r["actions"], r[key]) for r in rows if r.get("actions") not in (None, "")
+               and r.get(key) not in (None, "") and np.isfinite(float(r[key]))]
         a = np.array(got, float).reshape(-1, 2)
         return a[:, 0], a[:, 1]
 

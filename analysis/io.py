@@ -5,6 +5,12 @@ records through ``ssr.record.read_trial_summary``) and external CSV/parquet tabl
 same columns (e.g. a real robot's log). Problems are never silent: bad columns or values raise
 :class:`TrialDataError` naming them; skipped files are counted in one :class:`AnalysisWarning`.
 
+``policy_seed`` (the training seed of the method's checkpoints, part of the trial key) may be
+missing: it is 0 then, as for every record made before policy seeds.
+
+Only ``trial_<digits>.mcap`` files outside hidden folders are records (the rule of
+``ssr.runs.is_record``): ``*.recovered.mcap``, ``.damaged/`` and ``.hydra/`` are never read.
+
 ``had_reversal`` may be missing (column or value): it is derived from ``progress_seq``. When
 both are present and disagree, ``progress_seq`` (the evidence) wins and a warning counts the
 rows, because the metric definition is "any drop of progress from one action to the next".
@@ -28,7 +34,7 @@ COLUMNS = ("method", "fold", "task", "env", "trial", "seed", "success", "n_actio
            "ideal_actions", "max_progress", "progress_seq", "had_reversal", "train_steps",
            "annotated_actions")
 OPTIONAL_COLUMNS = ("had_reversal",)
-KEY = ("method", "fold", "task", "env", "trial")
+KEY = ("method", "fold", "task", "env", "policy_seed", "trial")
 _TRUE, _FALSE = {"true", "1", "yes", "t", "y"}, {"false", "0", "no", "f", "n"}
 
 
@@ -121,7 +127,7 @@ def validate_trials(df: pd.DataFrame, source: str = "trials") -> pd.DataFrame:
 
     Raises TrialDataError naming missing columns, bad values, rows whose progress_seq length
     differs from n_actions or exceeds max_progress, successes without max_progress 4, and
-    duplicate trials (same method, fold, task, env, trial).
+    duplicate trials (same method, fold, task, env, policy_seed, trial).
     """
     if not isinstance(df, pd.DataFrame):
         raise TrialDataError(f"{source}: expected a pandas DataFrame, got {type(df).__name__}")
@@ -135,6 +141,8 @@ def validate_trials(df: pd.DataFrame, source: str = "trials") -> pd.DataFrame:
     for c in ("method", "fold", "task", "env"):
         out[c] = _as_str(out[c], c, source)
     out["trial"] = _as_int(out["trial"], "trial", source, lo=0)
+    seeds = out["policy_seed"] if "policy_seed" in out.columns else pd.Series(0, index=out.index)
+    out["policy_seed"] = _as_int(seeds.map(lambda v: 0 if _missing(v) else v), "policy_seed", source, lo=0)
     out["seed"] = _as_int(out["seed"], "seed", source)
     out["n_actions"] = _as_int(out["n_actions"], "n_actions", source, lo=0)
     out["ideal_actions"] = _as_int(out["ideal_actions"], "ideal_actions", source, lo=1)
@@ -199,6 +207,12 @@ def read_trials_file(path: Path | str) -> pd.DataFrame:
 
 # --- sweep directories -----------------------------------------------------------------------
 _TRIAL_RE = re.compile(r"trial_(\d+)\.mcap$")
+_RECORD_NAME = re.compile(r"^trial_\d+\.mcap$")
+
+
+def _visible(root: Path, p: Path) -> bool:
+    """No hidden folder (``.damaged``, ``.hydra`` ...) between ``root`` and ``p``."""
+    return not any(part.startswith(".") for part in p.relative_to(root).parts[:-1])
 
 
 def _read_index(path: Path) -> tuple[list[dict], int]:
@@ -264,8 +278,9 @@ def load_runs_dir(root: Path | str) -> list[dict]:
     root = Path(root)
     if not root.is_dir():
         return []
-    files = sorted(p for p in root.rglob("trial_*.mcap") if p.is_file())
-    tmps = sorted(root.rglob("*.mcap.tmp"))
+    files = sorted(p for p in root.rglob("trial_*.mcap")
+                   if p.is_file() and _RECORD_NAME.match(p.name) and _visible(root, p))
+    tmps = sorted(p for p in root.rglob("*.mcap.tmp") if _visible(root, p))
     index = root / "index.jsonl"
     rows, bad_lines, corrupt = [], 0, []
     if index.is_file():

@@ -3,16 +3,23 @@
 A demo is 3 grasp-place pairs from a clean start (progress 1), each pair advancing progress by
 exactly one, stored as the observation before every action, the action, and the progress
 before and after it. Files use the trial record format (``ssr.record``), one per demo, at
-``demos/<profile>/<task>/demo_<i>.mcap``.
+``demos/<profile>/<task>/demo_<i>.mcap``, each with a JSON sidecar ``demo_<i>.json`` (``sha256``,
+``task``, ``profile``, ``seed``, ``variant``, ``source``, ``size_bytes``). Loading checks a demo like a
+checkpoint: the file's sha256 against its sidecar, and the task (sidecar and record metadata)
+against the task asked for; a missing, corrupt, replaced or other-task demo is refused in one
+line naming the file and the command that makes it again.
 
     python -m ssr.demos task=all n=2 [profile=cpu]     # scripted demonstrator
     python -m ssr.demos record task=row [profile=cpu]  # click on the heightmap (matplotlib)
 """
 from __future__ import annotations
 
+import json
+import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -48,6 +55,7 @@ class Demo:
     variant: str
     steps: list[DemoStep] = field(default_factory=list)
     source: str = "scripted"
+    sha256: Optional[str] = None   # of the file it was loaded from (None: not from a file)
 
     def step_at(self, progress: int, primitive: str) -> DemoStep:
         """The step taken at ``progress`` with ``primitive``; DemoError names what is missing."""
@@ -123,6 +131,26 @@ def demo_path(task: str, profile_name: str, i: int, root: Path = DEMO_DIR) -> Pa
     return Path(root) / profile_name / task / f"demo_{i}.mcap"
 
 
+def sidecar_path(path: str | Path) -> Path:
+    return Path(path).with_suffix(".json")
+
+
+def make_command(task: str, profile_name: str, n: Optional[int] = None) -> str:
+    """The command that (re)makes a task's scripted demos."""
+    return f"python -m ssr.demos task={task}" + (f" n={n}" if n is not None else "") + f" profile={profile_name}"
+
+
+def _write_sidecar(demo: Demo, path: Path, profile_name: str) -> dict:
+    from ssr.provenance import sha256_file
+
+    meta = {"sha256": sha256_file(path), "task": demo.task, "profile": profile_name, "seed": int(demo.seed),
+            "variant": demo.variant, "source": demo.source, "size_bytes": path.stat().st_size}
+    tmp = sidecar_path(path).with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, sidecar_path(path))
+    return meta
+
+
 def save_demo(demo: Demo, path: Path, profile: Profile) -> Path:
     from ssr.record import TrialWriter
 
@@ -143,20 +171,52 @@ def save_demo(demo: Demo, path: Path, profile: Profile) -> Path:
                        "ideal_actions": len(demo.steps), "max_progress": max(progress_seq),
                        "progress_seq": progress_seq, "had_reversal": False, "train_steps": 0,
                        "annotated_actions": len(demo.steps), "variant": demo.variant})
+    _write_sidecar(demo, Path(path), profile.name)
     return path
 
 
-def load_demo(path: str | Path) -> Demo:
-    """Read one demo file; RecordError/DemoError say what is wrong with it."""
-    from ssr.record import read_trial
+def load_demo(path: str | Path, task: Optional[str] = None, make_cmd: Optional[str] = None,
+              profile_name: Optional[str] = None) -> Demo:
+    """Read one demo file, checked against its sidecar (sha256, and ``task`` / ``profile_name``
+    when given).
 
-    rec = read_trial(path)
+    Raises DemoError in one line naming the file and ``make_cmd`` (the command that makes it
+    again) when the file or its sidecar is missing, corrupt, replaced, or of another task."""
+    from ssr.provenance import sha256_file
+    from ssr.record import RecordError, read_trial
+
+    path = Path(path)
+    again = f"; make it again with: {make_cmd}" if make_cmd else ""
+    side = sidecar_path(path)
+    try:
+        meta = json.loads(side.read_text())
+        if not isinstance(meta, dict):
+            raise ValueError("not a JSON object")
+    except FileNotFoundError:
+        raise DemoError(f"demo {path} has no sidecar {side.name} (its sha256 and task){again}") from None
+    except (OSError, ValueError) as e:
+        raise DemoError(f"demo sidecar {side} is unreadable ({e}){again}") from None
+    actual = sha256_file(path)
+    if meta.get("sha256") != actual:
+        raise DemoError(f"demo {path} has sha256 {actual[:12]}... but its sidecar says {str(meta.get('sha256'))[:12]}...: "
+                        f"the file is corrupt or was replaced{again}")
+    if task is not None and meta.get("task") != task:
+        raise DemoError(f"demo {path} is a demo of {meta.get('task')!r} (its sidecar says so), not of {task!r}{again}")
+    if profile_name is not None and meta.get("profile") != profile_name:
+        raise DemoError(f"demo {path} was made for profile {meta.get('profile')!r}, not {profile_name!r}{again}")
+    try:
+        rec = read_trial(path)
+    except RecordError as e:
+        raise DemoError(f"demo {path} is unreadable ({str(e).split(': ', 1)[-1].split(';')[0]}){again}") from None
     trial = rec.metadata.get("trial", {})
     if trial.get("kind") != "demo":
-        raise DemoError(f"{path} is not a demo record (metadata kind={trial.get('kind')!r})")
+        raise DemoError(f"{path} is not a demo record (metadata kind={trial.get('kind')!r}){again}")
+    if trial.get("task") != meta.get("task"):
+        raise DemoError(f"demo {path} records task {trial.get('task')!r} but its sidecar says {meta.get('task')!r}{again}")
     colors, heights = rec.images["/live/color"], rec.images["/live/depth"]
     hs = [heights[k] for k in sorted(heights)]
-    demo = Demo(trial["task"], int(trial["seed"]), trial.get("variant", "default"), source=trial.get("source", "scripted"))
+    demo = Demo(trial["task"], int(trial["seed"]), trial.get("variant", "default"), source=trial.get("source", "scripted"),
+                sha256=actual)
     for k, st in enumerate(rec.steps):
         a = st["action"]
         demo.steps.append(DemoStep(colors[k], depth_stack(hs, k), Action(a["primitive"], a["rot"], a["row"], a["col"]),
@@ -171,9 +231,8 @@ def load_demos(task: str, profile_name: str, n: int, root: Path = DEMO_DIR) -> l
     for i in range(n):
         path = demo_path(task, profile_name, i, root)
         if not path.exists():
-            raise DemoError(f"demo {path} not found; create it with: python -m ssr.demos task={task} n={n} "
-                            f"profile={profile_name}")
-        out.append(load_demo(path))
+            raise DemoError(f"demo {path} not found; create it with: {make_command(task, profile_name, n)}")
+        out.append(load_demo(path, task, make_command(task, profile_name, n), profile_name))
     return out
 
 
@@ -254,25 +313,43 @@ def _parse(argv: list[str]) -> tuple[list[str], dict[str, str]]:
             pos.append(a)
     unknown = set(kw) - {"task", "n", "profile", "seed", "out"}
     if unknown:
-        raise SystemExit(f"unknown option(s) {sorted(unknown)}; valid: task=, n=, profile=, seed=, out=")
+        raise SystemExit(f"error: unknown option(s) {sorted(unknown)}; valid: task=, n=, profile=, seed=, out=")
     return pos, kw
+
+
+def _int(kw: dict[str, str], key: str, default: int, lo: int) -> int:
+    try:
+        value = int(kw.get(key, default))
+    except ValueError:
+        raise SystemExit(f"error: {key}={kw[key]!r} is not an integer") from None
+    if value < lo:
+        raise SystemExit(f"error: {key}={value}: must be >= {lo}")
+    return value
 
 
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     pos, kw = _parse(sys.argv[1:] if argv is None else argv)
-    profile = load_profile(kw.get("profile", "cpu"))
+    if pos not in ([], ["record"]):
+        raise SystemExit(f"error: unknown command {' '.join(pos)!r}; use `python -m ssr.demos task=... n=...` or "
+                         "`python -m ssr.demos record task=...`")
+    try:
+        profile = load_profile(kw.get("profile", "cpu"))
+        task_arg = kw.get("task", "all")
+        tasks = list(TASKS) if task_arg == "all" else [check_task(task_arg)]
+    except ValueError as e:
+        raise SystemExit(f"error: {str(e).splitlines()[0]}" + (", all" if "unknown task" in str(e) else "")) from None
     root = Path(kw.get("out", DEMO_DIR))
-    task_arg = kw.get("task", "all")
-    tasks = list(TASKS) if task_arg == "all" else [check_task(task_arg)]
+    if root.exists() and not root.is_dir():
+        raise SystemExit(f"error: out={root} is a file; give a folder")
     if pos[:1] == ["record"]:
-        rec = ClickRecorder(tasks[0], profile, int(kw.get("seed", profile.eval.demo_seed_base + 999)))
+        rec = ClickRecorder(tasks[0], profile, _int(kw, "seed", profile.eval.demo_seed_base + 999, 0))
         demo = rec.run_gui()
-        path = save_demo(demo, demo_path(demo.task, profile.name, int(kw.get("n", 0)), root), profile)
+        path = save_demo(demo, demo_path(demo.task, profile.name, _int(kw, "n", 0, 0), root), profile)
         print(path)
         return 0
-    n = int(kw.get("n", profile.eval.n_demos))
+    n = _int(kw, "n", profile.eval.n_demos, 1)
     for task in tqdm(tasks, desc="demos", unit="task"):
         for i, demo in enumerate(scripted_demos(task, profile, n)):
             path = save_demo(demo, demo_path(task, profile.name, i, root), profile)

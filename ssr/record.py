@@ -30,7 +30,9 @@ backwards, so ``log_time // STEP_NS`` is the step. ``publish_time`` is the wall 
 
 Reading: ``read_trial`` (everything, sequential, CRC-checked), ``read_trial_summary`` (the
 per-trial row through the summary section; a few ms per file), ``recover_trial`` (what a
-truncated file holds, chunk by chunk). CLI: ``python -m ssr.record {info,recover} FILE``.
+truncated file holds, chunk by chunk), ``read_trial_metadata`` (the metadata records through the
+summary section). CLI: ``python -m ssr.record info FILE`` and ``python -m ssr.record recover FILE
+[--out OUT]`` (default ``trial_NNN.recovered.mcap`` beside FILE, a name the tables never read).
 """
 from __future__ import annotations
 
@@ -107,7 +109,9 @@ JSON_SCHEMAS: dict[str, dict] = {
         "title": "ssr.Summary", "type": "object", "required": list(ROW_FIELDS),
         "properties": {"success": {"type": "boolean"}, "n_actions": {"type": "integer"},
                        "max_progress": {"type": "integer"}, "progress_seq": {"type": "array"},
-                       "had_reversal": {"type": "boolean"}, "end_reason": {"type": ["string", "null"]}},
+                       "had_reversal": {"type": "boolean"}, "end_reason": {"type": ["string", "null"]},
+                       "policy_seed": {"type": "integer", "minimum": 0},
+                       "fingerprint": {"type": ["string", "null"]}},
     },
 }
 
@@ -263,7 +267,14 @@ class TrialWriter:
     # -- context manager
     def __enter__(self) -> "TrialWriter":
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.tmp_path, "wb")
+        try:  # never write through a symlink planted at the temporary name
+            fd = os.open(self.tmp_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o644)
+        except OSError as e:
+            if self.tmp_path.is_symlink():
+                raise RecordError(f"{self.tmp_path} is a symlink (to {os.readlink(self.tmp_path)}); refusing to "
+                                  "write a record through it: remove it") from None
+            raise
+        self._file = os.fdopen(fd, "wb")
         self._writer = Writer(self._file, chunk_size=self._chunk_size, compression=self._compression,
                               enable_data_crcs=True)
         self._writer.start(profile=PROFILE, library="ssr.record")
@@ -552,6 +563,23 @@ def read_trial_summary(path: str | os.PathLike) -> dict:
         raise _bad(path, f"undecodable /summary: {e}") from e
 
 
+def read_trial_metadata(path: str | os.PathLike) -> dict[str, dict]:
+    """The decoded metadata records of a finished file, through its summary section's metadata
+    index (it reads the footer, the index and the metadata records only). Raises RecordError when
+    the file is truncated or corrupt."""
+    path = Path(path)
+    with open(path, "rb") as f:
+        try:
+            reader = make_reader(f, validate_crcs=True)
+            if reader.get_summary() is None:
+                raise _bad(path, "no summary section")
+            return {m.name: _decode_metadata(m.name, m.metadata) for m in reader.iter_metadata()}
+        except RecordError:
+            raise
+        except Exception as e:  # McapError, struct.error, JSON errors ...
+            raise _bad(path, f"{type(e).__name__}: {e}") from e
+
+
 def write_recovered(path: str | os.PathLike, out_path: str | os.PathLike) -> tuple[int, bool]:
     """Copy every record in the complete chunks of ``path`` into a new, finished MCAP ``out_path``.
 
@@ -587,12 +615,43 @@ def write_recovered(path: str | os.PathLike, out_path: str | os.PathLike) -> tup
 # ---------------------------------------------------------------------------------------- CLI
 
 
+def recovered_path(path: str | os.PathLike) -> Path:
+    """Where ``recover`` writes by default: ``trial_003.mcap`` -> ``trial_003.recovered.mcap`` beside
+    it. Only ``trial_<digits>.mcap`` names count as trial records (``ssr.runs``), so the tables never
+    read a recovered copy as a second trial."""
+    path = Path(path)
+    return path.with_name(f"{path.stem if path.suffix == '.mcap' else path.name}.recovered.mcap")
+
+
+def _check_file(name: str) -> str | None:
+    """One line saying why ``name`` cannot be read as a record, or None."""
+    p = Path(name)
+    if p.is_dir():
+        return f"{name} is a folder; give one trial record (a .mcap file)"
+    if not p.exists():
+        return f"{name}: no such file"
+    try:
+        with open(p, "rb") as f:
+            head = f.read(len(MAGIC))
+    except OSError as e:
+        return f"{name}: cannot read it ({e.strerror})"
+    if head != MAGIC:
+        return f"{name} is not an MCAP file (it does not start with the MCAP magic bytes)"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m ssr.record", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
     sub.add_parser("info", help="print metadata and summary").add_argument("file")
-    sub.add_parser("recover", help="write FILE.recovered.mcap from the complete chunks").add_argument("file")
+    rec_p = sub.add_parser("recover", help="write the complete chunks of FILE to a new, finished MCAP")
+    rec_p.add_argument("file")
+    rec_p.add_argument("--out", help="output file (default: FILE's name with .recovered.mcap, beside it)")
     args = p.parse_args(argv)
+    problem = _check_file(args.file)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
     if args.cmd == "info":
         rec = read_trial(args.file, recover=True, images=False)
         status = "complete" if rec.complete else f"INCOMPLETE ({rec.error or 'no summary as last message'})"
@@ -600,7 +659,13 @@ def main(argv: list[str] | None = None) -> int:
               f"{len(rec.decisions)} decisions")
         print(json.dumps({"metadata": rec.metadata, "summary": rec.summary}, indent=2))
         return 0 if rec.complete else 3
-    out = args.file + ".recovered.mcap"
+    out = Path(args.out) if args.out else recovered_path(args.file)
+    if out.exists() and out.resolve() == Path(args.file).resolve():
+        print(f"error: --out {out} is the file being recovered; give another name", file=sys.stderr)
+        return 2
+    if out.is_dir():
+        print(f"error: --out {out} is a folder; give a file name", file=sys.stderr)
+        return 2
     n, complete = write_recovered(args.file, out)
     print(f"{out}: {n} messages recovered ({'source was complete' if complete else 'source was truncated'})")
     return 0 if complete else (3 if n else 1)

@@ -1,21 +1,26 @@
-"""The comparison: methods x folds x trials, as a Hydra multirun (no ``-m`` needed).
+"""The comparison: methods x folds x policy seeds x trials, as a Hydra multirun (no ``-m`` needed).
 
-    python -m ssr.sweep method=ssr_ccd fold=all
-    python -m ssr.sweep method=all fold=all trials=10 profile=smoke out=/tmp/sweep
+    python -m ssr.sweep method=ssr_ccd fold=all                       # or: ssr-sweep method=ssr_ccd fold=all
+    python -m ssr.sweep method=all fold=all policy_seed=0,1,2 trials=10 profile=smoke out=/tmp/sweep
     python -m ssr.sweep method=ssr_ccd fold=all env=shifted              # Table 5 (sim-to-real proxy)
     python -m ssr.sweep method=all fold=all hydra/launcher=joblib hydra.launcher.n_jobs=2
 
-Trials go to ``OUT/<method>/<fold>/trial_NNN.mcap`` (``.../<fold>/<env>/...`` off the nominal sim;
-OUT defaults to ``runs/<profile>``) and
-one summary row per completed trial is appended to ``OUT/index.jsonl``. A re-run skips complete
-trials, so a killed sweep loses at most the trials in flight.
+Each job is one (method, fold, policy_seed). Trials go to
+``OUT/<method>/<fold>/s<policy_seed>/trial_NNN.mcap`` (``.../s<k>/<env>/...`` off the nominal sim;
+OUT defaults to ``runs/<profile>``), each trial's summary row to ``OUT/index.jsonl`` (see
+``ssr.runs``). A resume redoes only what is not complete and identical: every trial has a
+fingerprint (``ssr.fingerprint``); matching complete trials are skipped, damaged records are moved
+to ``OUT/.damaged/`` and redone, and records made with other inputs stop the job unless
+``overwrite=changed``. Per-trial claims (``ssr.claims``) let several sweeps share one OUT.
+``ssr.sweeper`` expands ``all``, checks every job before any starts, and ends with a table.
 """
 from __future__ import annotations
 
-import json
 import os
 import sys
-from dataclasses import asdict, dataclass, field
+import tempfile
+import typing
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any, Optional
 
@@ -24,6 +29,8 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 from ssr.config import CONF_DIR, TASKS, EnvCfg, Profile, validate_profile
+
+SEED_RANGES = ("seed_base", "val_seed_base", "demo_seed_base")
 
 
 @dataclass
@@ -38,106 +45,335 @@ class SweepCfg:
     profile: Profile = field(default_factory=Profile)
     env: EnvCfg = field(default_factory=EnvCfg)
     fold: str = "stack"
+    policy_seed: int = 0
     trials: Optional[int] = None
     first_trial: int = 0
     out: str = "runs/cpu"
-    threads: int = 0
+    overwrite: Optional[str] = None
+    threads: int = 1
     progress_bar: bool = True
+    video: Optional[str] = None
+    view: Optional[str] = None
 
 
 ConfigStore.instance().store(name="sweep_schema", node=SweepCfg)
 
 
-def _choices(group: str) -> list[str]:
-    return sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
+def choices(group: str) -> list[str]:
+    """The options of a config group: fold in task order, method in registry order, else sorted."""
+    names = sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
+    if group == "fold":
+        return [t for t in TASKS if t in names]
+    if group == "method":
+        from ssr.methods import METHODS
+
+        return [m for m in METHODS if m in names]
+    return names
 
 
-def expand_argv(argv: list[str]) -> list[str]:
-    """Rewrite ``fold=all`` / ``method=all`` into Hydra sweeps and check names before launching."""
-    from ssr.methods import METHODS
+if not OmegaConf.has_resolver("ssr_choices"):  # for the --help template in conf/sweep.yaml
+    OmegaConf.register_new_resolver("ssr_choices", lambda g: ",".join(choices(g) + (["all"] if g in ("method", "fold")
+                                                                                     else [])))
 
+
+class BadInput(ValueError):
+    """A sweep argument that cannot work: one line on stderr, exit 2, before any job starts."""
+
+
+class JobFailed(RuntimeError):
+    """A job that could not finish (missing checkpoint, records made with other inputs ...); the
+    sweep lists it at the end and the other jobs still run."""
+
+
+@dataclass
+class Job:
+    """One (method, fold, policy_seed) job, checked (:func:`resolve`)."""
+
+    method: str
+    options: dict
+    fold: str
+    policy_seed: int
+    profile: Profile
+    env: EnvCfg
+    trials: range
+    out: Path
+    overwrite: Optional[str]
+    threads: int
+    progress_bar: bool
+    video: Optional[str]
+    view: Optional[str]
+
+    @property
+    def label(self) -> str:
+        return f"{self.method}/{self.fold}/s{self.policy_seed}" + ("" if self.env.name == "sim" else f"/{self.env.name}")
+
+
+# ------------------------------------------------------------------------------------ checks
+
+
+def _extra_keys(node: Any, schema: type, prefix: str = "") -> list[str]:
+    """Keys of ``node`` that the dataclass ``schema`` lacks (``+foo=1`` adds them past struct mode)."""
+    hints = typing.get_type_hints(schema)
+    names = {f.name for f in fields(schema)}
     out = []
-    for arg in argv:
-        key, _, value = arg.partition("=")
-        if key == "fold":
-            folds = list(TASKS) if value == "all" else value.split(",")
-            bad = [f for f in folds if f not in TASKS]
-            if bad:
-                raise SystemExit(f"error: unknown fold {bad[0]!r}; valid: {', '.join(TASKS)}, all")
-            arg = "fold=" + ",".join(folds)
-        elif key == "method":
-            names = list(METHODS) if value == "all" else value.split(",")
-            bad = [m for m in names if m not in METHODS]
-            if bad:
-                raise SystemExit(f"error: unknown method {bad[0]!r}; valid: {', '.join(METHODS)}, all")
-            missing = [m for m in names if m not in _choices("method")]
-            if missing:
-                raise SystemExit(f"error: method {missing[0]!r} has no conf/method/{missing[0]}.yaml")
-            arg = "method=" + ",".join(names)
-        elif key in ("profile", "env") and value not in _choices(key):
-            raise SystemExit(f"error: unknown {key} {value!r}; valid: {', '.join(_choices(key))}")
-        out.append(arg)
+    for key in node:
+        if key == "hydra" and not prefix:
+            continue
+        if key not in names:
+            out.append(prefix + str(key))
+        elif is_dataclass(hints.get(key)) and isinstance(node[key], DictConfig):
+            out += _extra_keys(node[key], hints[key], f"{prefix}{key}.")
     return out
 
 
-def _threads(cfg: DictConfig) -> int:
-    if cfg.threads > 0:
-        return int(cfg.threads)
+def check_out(out: Path) -> None:
+    """``out`` is (or can be made) a folder this process can write; BadInput otherwise."""
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"out={out} is a file, not a folder; give a folder for the records")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=out)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise BadInput(f"out={out} cannot be written ({e.strerror or e}); give a folder you can write to") from None
+
+
+def _check_seed_ranges(profile: Profile) -> None:
+    """Test scenes, validation scenes and demo scenes each use seed_base + 1000 * fold + [0, 1000)."""
+    from ssr.trial import MAX_TRIALS
+
+    span = MAX_TRIALS * len(TASKS)
+    starts = {k: int(getattr(profile.eval, k)) for k in SEED_RANGES}
+    for i, a in enumerate(SEED_RANGES):
+        for b in SEED_RANGES[i + 1:]:
+            if abs(starts[a] - starts[b]) < span:
+                raise BadInput(f"profile.eval.{a}={starts[a]} and profile.eval.{b}={starts[b]} are closer than {span}: "
+                               "test, validation and demo scenes would share seeds")
+
+
+def _legacy_records(out: Path, method: str, fold: str, env: str) -> Optional[Path]:
+    """A record in the layout before policy seeds (OUT/<method>/<fold>/[<env>/]trial_NNN.mcap)."""
+    old = out / method / fold / ("" if env == "sim" else env)
+    return next(iter(sorted(old.glob("trial_*.mcap"))), None)
+
+
+def resolve(cfg: DictConfig) -> Job:
+    """Check one job's composed config and return it typed; BadInput names what is wrong."""
+    from ssr import hooks
+    from ssr.methods import METHODS
+    from ssr.trial import MAX_TRIALS
+
+    extra = _extra_keys(cfg, SweepCfg)
+    if extra:
+        raise BadInput(f"unknown key(s) {', '.join(extra)}; see `python -m ssr.sweep --help` for the keys")
+    plain = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
+    try:
+        schema: SweepCfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(SweepCfg), plain))
+    except Exception as e:  # omegaconf validation errors
+        raise BadInput(str(e).splitlines()[0]) from None
+    method, fold = schema.method.name, schema.fold
+    if method == "all" or fold == "all":
+        raise BadInput("method=all / fold=all reached a job: run it through `python -m ssr.sweep` (its sweeper expands all)")
+    if method not in METHODS:
+        raise BadInput(f"unknown method {method!r}; valid: {', '.join(METHODS)}, all")
+    if fold not in TASKS:
+        raise BadInput(f"unknown fold {fold!r}; valid: {', '.join(TASKS)}, all")
+    try:
+        validate_profile(schema.profile)
+    except ValueError as e:
+        raise BadInput(f"profile.{e}") from None
+    _check_seed_ranges(schema.profile)
+    n = schema.trials if schema.trials is not None else schema.profile.eval.trials
+    if n < 1:
+        raise BadInput(f"trials={n}: need at least 1")
+    if schema.first_trial < 0:
+        raise BadInput(f"first_trial={schema.first_trial}: trial indices start at 0")
+    if schema.first_trial + n > MAX_TRIALS:
+        raise BadInput(f"first_trial + trials = {schema.first_trial + n} > {MAX_TRIALS}: trial indices are 0..{MAX_TRIALS - 1} "
+                       f"(fold f's scenes are seed_base + {MAX_TRIALS} f + trial; a larger index would reuse another fold's)")
+    if schema.policy_seed < 0:
+        raise BadInput(f"policy_seed={schema.policy_seed}: training seeds are >= 0")
+    if schema.threads < 0:
+        raise BadInput(f"threads={schema.threads}: give 1 or more torch threads per job, or 0 for auto")
+    if schema.overwrite not in (None, "changed"):
+        raise BadInput(f"overwrite={schema.overwrite!r}: the only value is overwrite=changed (redo trials made "
+                       "with other inputs); leave it out to stop on them")
+    try:
+        hooks.check_available(schema.video, schema.view)
+    except hooks.HookError as e:
+        raise BadInput(str(e)) from None
+    out = Path(schema.out)
+    check_out(out)
+    legacy = _legacy_records(out, method, fold, schema.env.name)
+    if legacy is not None:
+        raise BadInput(f"{legacy} is in the layout before policy seeds; move {legacy.parent}/trial_*.mcap into "
+                       f"{legacy.parent}/s0/ (seed 0) or use a new out=")
+    return Job(method, dict(schema.method.options), fold, int(schema.policy_seed), schema.profile, schema.env,
+               range(schema.first_trial, schema.first_trial + n), out, schema.overwrite, int(schema.threads),
+               bool(schema.progress_bar), schema.video, schema.view)
+
+
+def job_threads(requested: int) -> int:
+    """Torch threads for this job: ``requested`` when > 0; 0 = auto: ``SLURM_CPUS_PER_TASK``, else
+    the launcher's ``cpus_per_task`` (submitit), else the CPUs this process may run on (affinity)
+    divided by the launcher's parallel jobs (joblib ``n_jobs``)."""
+    if requested > 0:
+        return requested
+    slurm = os.environ.get("SLURM_CPUS_PER_TASK", "")
+    if slurm.isdigit() and int(slurm) > 0:
+        return int(slurm)
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    launcher = _launcher_cfg()
+    per_task = launcher.get("cpus_per_task")
+    if isinstance(per_task, int) and per_task > 0:
+        return min(per_task, cpus)
+    n_jobs = launcher.get("n_jobs") or 1
+    n_jobs = cpus if n_jobs < 0 else n_jobs
+    return max(1, cpus // max(1, n_jobs))
+
+
+def _launcher_cfg() -> dict:
     try:
         from hydra.core.hydra_config import HydraConfig
 
-        n_jobs = int(HydraConfig.get().launcher.get("n_jobs", 1) or 1)
+        return OmegaConf.to_container(HydraConfig.get().launcher, resolve=True)
     except Exception:  # not under Hydra (tests call run_job directly)
-        n_jobs = 1
-    n_jobs = os.cpu_count() if n_jobs < 0 else n_jobs
-    return max(1, (os.cpu_count() or 1) // max(1, n_jobs))
+        return {}
 
 
-def _append_index(out: Path, row: dict) -> None:
-    # One short line per write with O_APPEND: safe across parallel workers on one machine.
-    with open(out / "index.jsonl", "a", encoding="utf-8") as f:
-        f.write(json.dumps(row, default=str) + "\n")
+def _bar_position() -> int:
+    """tqdm line for this job: its index among the launcher's parallel jobs, else 0."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        n_jobs = int(_launcher_cfg().get("n_jobs") or 1)
+        return int(HydraConfig.get().job.num) % n_jobs if n_jobs > 1 else 0
+    except Exception:
+        return 0
+
+
+# --------------------------------------------------------------------------------------- a job
 
 
 def run_job(cfg: DictConfig) -> dict:
-    """One (method, fold): run every pending trial; returns {"done": n, "skipped": n}."""
+    """One (method, fold, policy_seed): run every pending trial of the range. Returns a picklable
+    dict (label, method, fold, policy_seed, env, out, trials, complete, successes, ran, skipped,
+    busy, damaged, redone); raises BadInput or JobFailed (one line each)."""
+    job = resolve(cfg)
+    from ssr.checkpoints import CheckpointError
+    from ssr.demos import DemoError
+    from ssr.hooks import HookError
+    from ssr.record import RecordError
+
+    try:
+        return _run(job)
+    except JobFailed as e:
+        message = str(e)
+    except (CheckpointError, DemoError, RecordError, HookError) as e:
+        message = str(e).splitlines()[0]
+    raise JobFailed(message)  # the sweeper lists it at the end
+
+
+def _run(job: Job) -> dict:
     import torch
     from tqdm import tqdm
 
-    from ssr.checkpoints import CheckpointError
-    from ssr.demos import DemoError
+    from ssr import hooks
+    from ssr.claims import clear_if_stale, holder, try_claim
+    from ssr.fingerprint import diff, fingerprint, trial_inputs
     from ssr.methods import build_method
-    from ssr.trial import run_trial, trial_path
+    from ssr.record import RecordError, read_trial_metadata
+    from ssr.runs import inspect, quarantine, row_of, sync_index, upsert_row
+    from ssr.trial import checkpoint_hashes, demo_hashes, run_trial, trial_path, trial_seed
 
-    schema = OmegaConf.to_object(cfg)
-    profile, env_cfg = schema.profile, schema.env
-    validate_profile(profile)
-    torch.set_num_threads(_threads(cfg))
-    method, fold = schema.method.name, schema.fold
-    n = schema.trials if schema.trials is not None else profile.eval.trials
-    if n < 1:
-        raise SystemExit(f"error: trials={n}; need at least 1")
-    out = Path(schema.out)
-    trials = range(schema.first_trial, schema.first_trial + n)
-    pending = [t for t in trials if not trial_path(out, method, fold, t, env_cfg.name).exists()]
-    if not pending:
-        print(f"{method}/{fold}: all {n} trials complete in {out}, nothing to do", file=sys.stderr)
-        return {"done": 0, "skipped": n}
+    torch.set_num_threads(job_threads(job.threads))
+    say = tqdm.write
     try:
-        policy = build_method(method, fold, profile, env_cfg, **schema.method.options)
-    except (CheckpointError, DemoError, TypeError) as e:
-        raise SystemExit(f"error: cannot build method {method} for fold {fold}: {e}") from e
-    resolved = {"method": asdict(schema.method), "profile": asdict(profile), "env": asdict(env_cfg), "fold": fold}
-    wins = 0
-    bar = tqdm(pending, desc=f"{method}/{fold}", unit="trial", disable=not schema.progress_bar)
-    for k, t in enumerate(bar, 1):
-        row = run_trial(method, policy, fold, t, profile, env_cfg, trial_path(out, method, fold, t, env_cfg.name),
-                        resolved)
-        _append_index(out, row)
-        wins += row["success"]
-        bar.set_postfix(success=f"{wins}/{k}", last=row["end_reason"])
-    _point_latest(out)
-    return {"done": len(pending), "skipped": n - len(pending)}
+        policy = build_method(job.method, job.fold, job.profile, job.env, policy_seed=job.policy_seed, **job.options)
+    except TypeError as e:  # an unknown method option
+        raise JobFailed(f"bad method.options for {job.method}: {e}") from None
+    common = dict(method=job.method, options=job.options, policy_seed=job.policy_seed, profile=asdict(job.profile),
+                  env=asdict(job.env), fold=job.fold, checkpoints=checkpoint_hashes(policy), demos=demo_hashes(policy))
+    plan = []
+    for t in job.trials:
+        inputs = trial_inputs(**common, trial=t, trial_seed=trial_seed(job.profile, job.fold, t))
+        path = trial_path(job.out, job.method, job.fold, t, job.env.name, job.policy_seed)
+        ident = {"method": job.method, "fold": job.fold, "env": job.env.name, "trial": t, "policy_seed": job.policy_seed}
+        fp = fingerprint(inputs)
+        plan.append((t, path, ident, inputs, fp, inspect(path, ident, fp)))
+    rel = {t: path.relative_to(job.out).as_posix() for t, path, *_ in plan}
+    changed = [p for p in plan if p[5].kind == "changed"]
+    if changed and job.overwrite != "changed":
+        try:
+            old = read_trial_metadata(changed[0][1]).get("fingerprint", {}).get("inputs")
+        except RecordError:
+            old = None
+        raise JobFailed(f"{len(changed)} of {len(plan)} trials in {changed[0][1].parent} were made with other "
+                        f"inputs ({rel[changed[0][0]]}: {diff(old, changed[0][3])}); use a new out= to keep both, or "
+                        "overwrite=changed to redo them")
+    done = {t: st.summary for t, _, _, _, _, st in plan if st.kind == "done"}
+    for t, path, *_ in plan:
+        if t in done:
+            clear_if_stale(path, job.out)  # a claim left by a process killed after the record was complete
+    why = sync_index(job.out, {rel[t]: s for t, s in done.items()})
+    if why:
+        say(f"{job.label}: rewrote {job.out}/index.jsonl from the records ({why})")
+    video_n = hooks.parse_video(job.video)
+    for t, path, *_ in plan:
+        if t in done and video_n and t - job.trials.start < video_n and not hooks.video_path(path).exists():
+            hooks.write_video(path, job.video)
+    pending = [p for p in plan if p[5].kind != "done"]
+    stats = {"ran": 0, "busy": 0, "damaged": 0, "redone": 0}
+    if not pending:
+        say(f"{job.label}: all {len(plan)} trials complete in {job.out}, nothing to do")
+    resolved = {"method": {"name": job.method, "options": job.options}, "policy_seed": job.policy_seed,
+                "profile": asdict(job.profile), "env": asdict(job.env), "fold": job.fold}
+    wins = sum(bool(s["success"]) for s in done.values())
+    bar = tqdm(pending, desc=job.label, unit="trial", disable=not job.progress_bar, position=_bar_position(),
+               dynamic_ncols=True)
+    busy_by = set()
+    for t, path, ident, inputs, fp, _ in bar:
+        claim = try_claim(path, job.out)
+        if claim is None:
+            stats["busy"] += 1
+            busy_by.add(holder(path))
+            continue
+        with claim:
+            state = inspect(path, ident, fp)  # again, now that this process holds the trial
+            if state.kind == "done":
+                done[t] = state.summary
+                wins += bool(state.summary["success"])
+                continue
+            if state.kind == "damaged":
+                dest = quarantine(job.out, path, state.detail)
+                stats["damaged"] += 1
+                say(f"{job.label}: {rel[t]} was damaged ({state.detail}); moved to {dest.relative_to(job.out)}, redoing it")
+            stats["redone"] += state.kind == "changed"
+            tmp = path.with_name(path.name + ".tmp")
+            if tmp.is_symlink():
+                raise JobFailed(f"{tmp} is a symlink (to {os.readlink(tmp)}); refusing to write a record "
+                                "through it: remove it and resume")
+            row = run_trial(job.method, policy, job.fold, t, job.profile, job.env, path, resolved,
+                            policy_seed=job.policy_seed, fingerprint={"sha256": fp, "inputs": inputs})
+            upsert_row(job.out, row_of(row, rel[t]))
+        done[t] = row
+        stats["ran"] += 1
+        wins += bool(row["success"])
+        bar.set_postfix(success=f"{wins}/{len(done)}", last=row["end_reason"])
+        if video_n and t - job.trials.start < video_n:
+            hooks.write_video(path, job.video)
+        if job.view:
+            hooks.stream(path)
+    bar.close()
+    if busy_by:
+        say(f"{job.label}: {stats['busy']} trial(s) were in progress in another sweep ({', '.join(sorted(busy_by))}); "
+            "they are not counted here")
+    sync_index(job.out)
+    _point_latest(job.out)
+    return {"label": job.label, "method": job.method, "fold": job.fold, "policy_seed": job.policy_seed,
+            "env": job.env.name, "out": str(job.out), "trials": len(plan), "complete": len(done),
+            "successes": sum(bool(s["success"]) for s in done.values()), "skipped": len(plan) - len(pending), **stats}
 
 
 def _point_latest(out: Path) -> None:
@@ -151,15 +387,21 @@ def _point_latest(out: Path) -> None:
     os.replace(tmp, latest)  # atomic, so parallel jobs cannot collide
 
 
-@hydra.main(config_path="../conf", config_name="sweep", version_base="1.3")
+@hydra.main(config_path=str(CONF_DIR), config_name="sweep", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
     return run_job(cfg)
 
 
-if __name__ == "__main__":
-    try:
-        sys.argv = [sys.argv[0]] + expand_argv(sys.argv[1:])
-    except SystemExit as e:
-        print(e, file=sys.stderr)
-        sys.exit(2)
+def cli() -> None:
+    """Entry point (``python -m ssr.sweep``, ``ssr-sweep``): names are checked first (one line,
+    exit 2), then Hydra runs with the command line as given."""
+    from ssr.sweeper import check_command_line
+
+    check_command_line(sys.argv[1:])
     main()
+
+
+if __name__ == "__main__":
+    from ssr.sweep import cli as _cli  # run as the module ssr.sweep, not __main__ (one copy of the schema classes)
+
+    _cli()

@@ -1,0 +1,3 @@
+# @package _global_
+# The held-out test task (the fold): `fold=unstack`. SSR embeds with the other three tasks' policies.
+fold: unstack

@@ -1,0 +1,18 @@
+"""The sweep's Hydra sweeper, registered where Hydra looks for plugins (the ``hydra_plugins``
+namespace package). Hydra's basic sweeper does the cartesian product; ``ssr.sweeper.sweep`` adds
+``all``, the checks before launch, the failure list and the closing table (see there)."""
+from typing import Any, List, Optional
+
+from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+
+
+class SSRSweeper(BasicSweeper):
+    """Configured by ``conf/hydra/sweeper/ssr.yaml``."""
+
+    def __init__(self, max_batch_size: Optional[int] = None, params: Optional[dict] = None) -> None:
+        super().__init__(max_batch_size=max_batch_size, params=params)
+
+    def sweep(self, arguments: List[str]) -> Any:
+        from ssr.sweeper import sweep
+
+        return sweep(self, arguments)

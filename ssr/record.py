@@ -29,7 +29,8 @@ backwards, so ``log_time // STEP_NS`` is the step. ``publish_time`` is the wall 
 (``time.time_ns()``) when the message was written.
 
 Reading: ``read_trial`` (everything, sequential, CRC-checked), ``read_trial_summary`` (the
-per-trial row through the summary section; a few ms per file), ``recover_trial`` (what a
+per-trial row through the summary section; a few ms per file), ``validate_trial`` (that row
+after a CRC of every byte of the data section: what a resume trusts), ``recover_trial`` (what a
 truncated file holds, chunk by chunk), ``read_trial_metadata`` (the metadata records through the
 summary section). CLI: ``python -m ssr.record info FILE`` and ``python -m ssr.record recover FILE
 [--out OUT]`` (default ``trial_NNN.recovered.mcap`` beside FILE, a name the tables never read).
@@ -44,8 +45,10 @@ import math
 import os
 import platform
 import socket
+import struct
 import sys
 import time
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator, Mapping
@@ -561,6 +564,50 @@ def read_trial_summary(path: str | os.PathLike) -> dict:
         return json.loads(found[0][2].data)
     except ValueError as e:
         raise _bad(path, f"undecodable /summary: {e}") from e
+
+
+_DATA_END = struct.Struct("<BQI")   # opcode 0x0F, record length 4, data_section_crc
+_FOOTER = struct.Struct("<BQQQI")   # opcode 0x02, record length 20, summary_start, summary_offset_start, summary_crc
+
+
+def check_data_crc(path: str | os.PathLike) -> None:
+    """Compare the CRC-32 of the whole data section (every byte from the leading magic up to the
+    DataEnd record) with the one the writer stored in DataEnd, so that a flipped byte in any chunk
+    is found without decompressing anything. Raises RecordError on a mismatch or a file that
+    lacks the footer/DataEnd layout (a file written without CRCs, crc 0, passes)."""
+    path = Path(path)
+    with open(path, "rb") as f:
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        if size < len(MAGIC) * 2 + _FOOTER.size + _DATA_END.size:
+            raise _bad(path, f"{size} bytes")
+        f.seek(size - len(MAGIC) - _FOOTER.size)
+        op, length, summary_start, _, _ = _FOOTER.unpack(f.read(_FOOTER.size))
+        if op != 0x02 or length != 20 or not _DATA_END.size + len(MAGIC) <= summary_start <= size:
+            raise _bad(path, "no footer")
+        f.seek(summary_start - _DATA_END.size)
+        op, length, stored = _DATA_END.unpack(f.read(_DATA_END.size))
+        if op != 0x0F or length != 4:
+            raise _bad(path, "no DataEnd record before the summary section")
+        if stored == 0:
+            return
+        f.seek(0)
+        crc, left = 0, summary_start - _DATA_END.size
+        while left > 0:
+            block = f.read(min(left, 1 << 20))
+            if not block:
+                raise _bad(path, "data section shorter than its footer says")
+            crc, left = zlib.crc32(block, crc), left - len(block)
+    if crc != stored:
+        raise _bad(path, f"data section CRC {crc:08x} != {stored:08x} stored in DataEnd")
+
+
+def validate_trial(path: str | os.PathLike) -> dict:
+    """:func:`read_trial_summary` plus :func:`check_data_crc`: the per-trial row of a record whose
+    every byte is as written. What a sweep's resume trusts; RecordError otherwise."""
+    summary = read_trial_summary(path)
+    check_data_crc(path)
+    return summary
 
 
 def read_trial_metadata(path: str | os.PathLike) -> dict[str, dict]:

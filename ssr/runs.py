@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Iterable, Mapping, Optional
 
 from ssr.claims import folder_lock
-from ssr.record import RecordError, read_trial_summary
+from ssr.record import RecordError, read_trial_summary, to_jsonable, validate_trial
 
 INDEX = "index.jsonl"
 DAMAGED = ".damaged"
@@ -69,7 +69,7 @@ def inspect(path: Path, expect: Mapping[str, object], fingerprint: str) -> Recor
     if path.stat().st_size == 0:
         return RecordState("damaged", detail="empty")
     try:
-        summary = read_trial_summary(path)
+        summary = validate_trial(path)
     except (RecordError, OSError) as e:
         return RecordState("damaged", detail=str(e).split(": ", 1)[-1].split(";")[0])
     wrong = [k for k, v in expect.items() if summary.get(k, 0 if k == "policy_seed" else None) != v]
@@ -96,8 +96,9 @@ def quarantine(out: Path, path: Path, reason: str) -> Path:
 
 
 def row_of(summary: Mapping, rel: str) -> dict:
-    """The index row of a record: its summary, with ``path`` its place relative to OUT."""
-    return {**summary, "path": rel}
+    """The index row of a record: its summary as the record holds it (plain JSON values), with
+    ``path`` its place relative to OUT."""
+    return {**to_jsonable(summary), "path": rel}
 
 
 def _line(row: Mapping) -> str:

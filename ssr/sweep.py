@@ -16,6 +16,7 @@ to ``OUT/.damaged/`` and redone, and records made with other inputs stop the job
 """
 from __future__ import annotations
 
+import functools
 import os
 import sys
 import tempfile
@@ -288,7 +289,7 @@ def _run(job: Job) -> dict:
     from ssr.trial import checkpoint_hashes, demo_hashes, run_trial, trial_path, trial_seed
 
     torch.set_num_threads(job_threads(job.threads))
-    say = tqdm.write
+    say = functools.partial(tqdm.write, file=sys.stderr)
     try:
         policy = build_method(job.method, job.fold, job.profile, job.env, policy_seed=job.policy_seed, **job.options)
     except TypeError as e:  # an unknown method option

@@ -74,8 +74,9 @@ def group_values(o: Override) -> list[str]:
     return list(dict.fromkeys(out))
 
 
-def _group_overrides(overrides: Sequence[Override]) -> list[Override]:
-    return [o for o in overrides if o.key_or_group in GROUPS and o.package is None and not o.is_delete()]
+def _is_choice(o: Override) -> bool:
+    """An override that picks options of one of :data:`GROUPS` (``method=...``, not ``method.name=``)."""
+    return o.key_or_group in GROUPS and o.package is None and not o.is_delete()
 
 
 def check_command_line(argv: Sequence[str]) -> None:
@@ -89,14 +90,15 @@ def check_command_line(argv: Sequence[str]) -> None:
         overrides = OverridesParser.create().parse_overrides(args.overrides)
     except HydraException:
         return  # Hydra reports syntax errors itself
-    for o in _group_overrides(overrides):
-        group_values(o)
+    for o in overrides:
+        if _is_choice(o):
+            group_values(o)
 
 
 def _expanded(arguments: Sequence[str], parser: OverridesParser) -> list[str]:
     out = []
     for o in parser.parse_overrides(list(arguments)):
-        if o in _group_overrides([o]) and o.key_or_group in EXPANDS:
+        if _is_choice(o) and o.key_or_group in EXPANDS:
             out.append(f"{o.get_key_element()}={','.join(group_values(o))}")
         else:
             out.append(o.input_line)

@@ -26,7 +26,7 @@ def test_smoke_sweep_tables_and_viewer(tmp_path):
     assert all(r["train_steps"] == 0 and r["annotated_actions"] == 12 for r in rows if r["method"].startswith("ssr"))
     assert all(r["train_steps"] > 0 for r in rows if r["method"] in ("spot_q", "transporter"))
 
-    rec = read_trial(out / "ssr_ccd" / "row" / "trial_000.mcap")
+    rec = read_trial(out / "ssr_ccd" / "row" / "s0" / "trial_000.mcap")
     d = rec.decisions[0]
     assert len(d["policies"]) == 3 and "row" not in d["policies"]           # leave-one-out: M = 3
     assert len(d["demos"]) == 2 and len(d["pairs"]) == 6
@@ -39,6 +39,6 @@ def test_smoke_sweep_tables_and_viewer(tmp_path):
     assert {r["method"] for r in tables["table4"]} == set(METHODS.split(","))
     assert (tmp_path / "tables" / "figure6.png").stat().st_size > 1000
 
-    run("-m", "ssr.view", str(out / "ssr_ccd" / "row" / "trial_000.mcap"),
-        str(out / "ssr_l2cd" / "row" / "trial_000.mcap"), "--save", str(tmp_path / "v.rrd"))
+    run("-m", "ssr.view", str(out / "ssr_ccd" / "row" / "s0" / "trial_000.mcap"),
+        str(out / "ssr_l2cd" / "row" / "s0" / "trial_000.mcap"), "--save", str(tmp_path / "v.rrd"))
     assert (tmp_path / "v.rrd").stat().st_size > 1000

@@ -272,7 +272,7 @@ def test_corrupt_chunk_detected(trial_file, tmp_path):
 def test_cli_recover_and_info(trial_file, truncated, capsys):
     cut_path, cut = truncated
     assert R.main(["recover", str(cut_path)]) == 3
-    out = Path(str(cut_path) + ".recovered.mcap")
+    out = cut_path.with_name("cut.recovered.mcap")   # a name the tables never read as a trial
     rec = R.read_trial(out)  # a finished file: no recovery needed
     assert rec.n_messages == _complete_chunk_messages(trial_file, cut) and rec.metadata["trial"] == METADATA["trial"]
     assert R.main(["info", str(trial_file)]) == 0

@@ -1,22 +1,32 @@
-"""Trial runner and sweep: valid MCAP records, resume without duplicates, determinism, launchers."""
+"""Trial runner and sweep: valid records, fingerprinted resume, damage repair, concurrency, kills,
+one-line errors, Hydra sweep syntax, launchers, determinism across thread counts."""
 import json
+import os
+import random
+import shutil
+import signal
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
+import torch
 
 from ssr.config import load_env, load_profile
 from ssr.methods import build_method
 from ssr.record import read_trial, read_trial_summary
+from ssr.runs import record_files
 from ssr.trial import run_trial, trial_path, trial_seed
 
 REPO = Path(__file__).resolve().parent.parent
+SMOKE = ("profile=smoke", "progress_bar=false")
 
 
-def sweep(*args, check=True):
+def sweep(*args, check=True, timeout=600):
     proc = subprocess.run([sys.executable, "-m", "ssr.sweep", *args], cwd=REPO, capture_output=True, text=True,
-                          timeout=600)
+                          timeout=timeout)
     if check and proc.returncode != 0:
         raise AssertionError(f"sweep failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
     return proc
@@ -26,68 +36,335 @@ def index_rows(out: Path) -> list[dict]:
     return [json.loads(line) for line in (out / "index.jsonl").read_text().splitlines() if line.strip()]
 
 
+def errors(proc) -> list[str]:
+    """stderr lines (of a CompletedProcess or a str) that are not Hydra's launch log."""
+    text = proc if isinstance(proc, str) else proc.stderr
+    return [line for line in text.splitlines() if line.strip() and "][HYDRA]" not in line]
+
+
 def test_smoke_sweep_writes_valid_records_and_resumes(tmp_path):
     out = tmp_path / "runs"
-    sweep("method=oracle,random", "fold=row,unstack", "trials=2", "profile=smoke", f"out={out}", "progress_bar=false")
-    files = sorted(out.glob("*/*/trial_*.mcap"))
+    proc = sweep("method=oracle,random", "fold=row,unstack", "trials=2", *SMOKE, f"out={out}")
+    files = sorted(out.glob("*/*/s0/trial_*.mcap"))
     assert len(files) == 8
     rec = read_trial(files[0])
     assert rec.complete and rec.summary is not None and rec.steps and len(rec.steps) == rec.summary["n_actions"]
     assert rec.metadata["trial"]["seed"] == rec.summary["seed"]
-    assert "git_commit" in json.dumps(rec.metadata["provenance"]) or "commit" in json.dumps(rec.metadata["provenance"])
+    assert rec.metadata["provenance"]["git_commit"] and rec.metadata["provenance"]["torch_threads"] == 1
+    fp = rec.metadata["fingerprint"]
+    assert rec.summary["fingerprint"] == fp["sha256"] and fp["inputs"]["trial_seed"] == rec.summary["seed"]
     assert len(rec.images["/live/color"]) == rec.summary["n_actions"] + 1
     rows = index_rows(out)
     assert len(rows) == 8 and {r["method"] for r in rows} == {"oracle", "random"}
-    # the same fold and trial index gives the same scene (seed) for every method
-    seeds = {(r["fold"], r["trial"]): set() for r in rows}
-    for r in rows:
-        seeds[(r["fold"], r["trial"])].add(r["seed"])
+    assert {r["policy_seed"] for r in rows} == {0} and all(r["path"].count("/s0/") == 1 for r in rows)
+    seeds = {}
+    for r in rows:  # the same fold and trial index gives the same scene for every method
+        seeds.setdefault((r["fold"], r["trial"]), set()).add(r["seed"])
     assert all(len(s) == 1 for s in seeds.values())
+    # the closing table, and no pybullet banner / argv[0]= lines between the progress lines
+    table = proc.stdout[proc.stdout.index("successes / complete trials"):].splitlines()
+    assert table[1].split() == ["method", "row", "unstack"] and table[3].startswith("oracle    2/2 [0.34, 1.00]")
+    assert "argv[0]" not in proc.stdout + proc.stderr and "pybullet build time" not in proc.stdout + proc.stderr
 
     # a killed sweep: one trial's file never got its final name; the index lacks it
     victim = trial_path(out, "oracle", "row", 1)
     victim.rename(victim.with_name(victim.name + ".tmp"))
-    lines = [line for line in (out / "index.jsonl").read_text().splitlines()
-             if json.loads(line)["path"] != "oracle/row/trial_001.mcap"]
-    (out / "index.jsonl").write_text("\n".join(lines) + "\n")
-    proc = sweep("method=oracle,random", "fold=row,unstack", "trials=3", "profile=smoke", f"out={out}",
-                 "progress_bar=false")
-    rows = index_rows(out)
-    keys = [(r["method"], r["fold"], r["trial"]) for r in rows]
+    proc = sweep("method=oracle,random", "fold=row,unstack", "trials=3", *SMOKE, f"out={out}")
+    keys = [(r["method"], r["fold"], r["trial"]) for r in index_rows(out)]
     assert len(keys) == len(set(keys)) == 12                  # 8 + the redone one + 3 new trials 2, no duplicates
-    assert ("oracle", "row", 1) in keys and victim.exists()
+    assert ("oracle", "row", 1) in keys and victim.exists() and not list(out.rglob("*.tmp"))
     assert "nothing to do" not in proc.stderr
+    proc = sweep("method=oracle", "fold=row", "trials=3", *SMOKE, f"out={out}")
+    assert "oracle/row/s0: all 3 trials complete" in proc.stderr
 
 
-def test_unknown_names_list_the_valid_ones(tmp_path):
-    proc = sweep("method=ssr_cc", "fold=all", f"out={tmp_path}", check=False)
-    assert proc.returncode == 2 and "valid: ssr_ccd, ssr_l2cd" in proc.stderr
-    proc = sweep("method=oracle", "fold=stacks", f"out={tmp_path}", check=False)
-    assert proc.returncode == 2 and "valid: stack, row, unstack, vertical_square, all" in proc.stderr
-    proc = sweep("method=oracle", "profile=laptop", f"out={tmp_path}", check=False)
-    assert proc.returncode == 2 and "valid: cpu, paper, smoke" in proc.stderr
+def test_fingerprint_mismatch_stops_and_overwrite_changed_redoes(tmp_path):
+    out = tmp_path / "runs"
+    base = ("method=oracle", "fold=stack", "trials=2", *SMOKE, f"out={out}")
+    sweep(*base)
+    before = {r["path"]: r["fingerprint"] for r in index_rows(out)}
+    proc = sweep(*base, "profile.world.friction=0.7", "method.options={}", check=False)
+    assert proc.returncode == 1 and errors(proc) == [
+        f"error: oracle/stack/s0: 2 of 2 trials in {out}/oracle/stack/s0 were made with other inputs "
+        "(oracle/stack/s0/trial_000.mcap: profile.world.friction 0.5 -> 0.7); use a new out= to keep both, "
+        "or overwrite=changed to redo them"]
+    assert {r["path"]: r["fingerprint"] for r in index_rows(out)} == before   # nothing touched
+    sweep(*base, "profile.world.friction=0.7", "overwrite=changed")
+    rows = index_rows(out)
+    assert len(rows) == 2 and not set(r["fingerprint"] for r in rows) & set(before.values())
+    assert read_trial(trial_path(out, "oracle", "stack", 0)).metadata["config"]["profile"]["world"]["friction"] == 0.7
+    assert "nothing to do" in sweep(*base, "profile.world.friction=0.7").stderr
+    assert sweep(*base, "threads=2", "trials=1").returncode == 0    # threads and counts are not in it
 
 
-def test_impossible_override_is_rejected(tmp_path):
-    proc = sweep("method=oracle", "fold=row", "profile.world.heightmap_px=30", "profile=smoke",
-                 f"out={tmp_path}", check=False)
-    assert proc.returncode != 0 and "heightmap_px" in proc.stderr
-    proc = sweep("method=oracle", "fold=row", "profile.world.heightmp_px=32", f"out={tmp_path}", check=False)
-    assert proc.returncode != 0 and "heightmp_px" in proc.stderr
+def test_resume_repairs_damage_and_a_kill_between_rename_and_index(tmp_path):
+    from ssr.claims import claim_path
+
+    out = tmp_path / "runs"
+    base = ("method=random", "fold=row", "trials=5", *SMOKE, f"out={out}")
+    sweep(*base)
+    good = {r["trial"]: r for r in index_rows(out)}
+    paths = [trial_path(out, "random", "row", t) for t in range(5)]
+    data = paths[0].read_bytes()
+    paths[0].write_bytes(data[: len(data) // 2])                                 # truncated
+    data = bytearray(paths[1].read_bytes())
+    data[len(data) // 3] ^= 0x04                                                 # one byte flipped
+    paths[1].write_bytes(bytes(data))
+    paths[2].write_bytes(b"")                                                    # empty
+    # trial 3: killed after the rename, before its index line (its claim left behind by a dead pid)
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    claim_path(paths[3]).write_text(json.dumps({"pid": dead.pid, "host": socket.gethostname(),
+                                                "boot_id": Path("/proc/sys/kernel/random/boot_id").read_text().strip(),
+                                                "start": 1, "token": "x", "time": 0}))
+    (out / "index.jsonl").write_text("".join(json.dumps(r) + "\n" for r in index_rows(out) if r["trial"] != 3))
+    proc = sweep(*base)
+    rows = index_rows(out)
+    assert sorted(r["trial"] for r in rows) == [0, 1, 2, 3, 4]                  # one row per trial, none missing
+    for t in range(5):
+        assert {k: v for k, v in rows[[r["trial"] for r in rows].index(t)].items() if k != "wall_s"} == \
+            {k: v for k, v in good[t].items() if k != "wall_s"}                 # redone identically
+    damaged = sorted(p.name.split(".")[0] for p in (out / ".damaged").rglob("*.mcap.*") if not p.name.endswith(".why"))
+    assert damaged == ["trial_000", "trial_001", "trial_002"]
+    for t, why in ((0, "truncated"), (1, "data section CRC"), (2, "empty")):
+        assert f"random/row/s0/trial_{t:03d}.mcap was damaged (" in proc.stderr and why in proc.stderr
+    assert "rewrote" in proc.stderr and not claim_path(paths[3]).exists()
+    from analysis.io import load_trials
+
+    assert len(load_trials([out])) == 5
+
+
+def test_two_concurrent_sweeps_split_the_work(tmp_path):
+    out = tmp_path / "runs"
+    args = [sys.executable, "-m", "ssr.sweep", "method=random", "fold=row", "trials=8", *SMOKE, f"out={out}"]
+    procs = [subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    results = [p.communicate(timeout=600) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], results
+    rows = index_rows(out)
+    assert sorted(r["trial"] for r in rows) == list(range(8))                     # exactly one row per trial
+    assert len(record_files(out)) == 8 and not list(out.rglob("*.tmp")) and not list(out.rglob("*.claim"))
+
+
+def test_symlinked_tmp_is_refused(tmp_path):
+    out = tmp_path / "runs"
+    target = tmp_path / "precious.txt"
+    target.write_text("keep")
+    tmp = trial_path(out, "oracle", "row", 0)
+    tmp = tmp.with_name(tmp.name + ".tmp")
+    tmp.parent.mkdir(parents=True)
+    tmp.symlink_to(target)
+    proc = sweep("method=oracle", "fold=row", "trials=1", *SMOKE, f"out={out}", check=False)
+    assert proc.returncode == 1 and target.read_text() == "keep"
+    assert errors(proc) == [f"error: oracle/row/s0: {tmp} is a symlink (to {target}); refusing to write a record "
+                            "through it: remove it and resume"]
+
+
+@pytest.mark.parametrize("args,want", [
+    (["out={file}"], "error: out={file} is a file, not a folder; give a folder for the records"),
+    (["profile.world.heightmap_px=12"], "error: profile.world.heightmap_px=12: must be a multiple of 8 and >= 16"),
+    (["+foo=1"], "error: unknown key(s) foo; see `python -m ssr.sweep --help` for the keys"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, want):
+    file = tmp_path / "afile"
+    file.write_text("")
+    args = [a.format(file=file) for a in args]
+    proc = sweep("method=oracle", "fold=row", "trials=1", f"out={tmp_path / 'runs'}", *SMOKE, *args, check=False)
+    assert proc.returncode == 2 and proc.stderr.strip() == want.format(file=file), proc.stderr
+
+
+def compose(*overrides):
+    from hydra import compose as hydra_compose, initialize_config_dir
+
+    import ssr.sweep  # noqa: F401  (registers the schema)
+    from ssr.config import CONF_DIR
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return hydra_compose("sweep", overrides=list(overrides))
+
+
+@pytest.mark.parametrize("override,want", [
+    ("first_trial=-5", "first_trial=-5: trial indices start at 0"),
+    ("threads=-3", "threads=-3: give 1 or more torch threads per job, or 0 for auto"),
+    ("trials=100000000", "first_trial + trials = 100000000 > 1000: trial indices are 0..999"),
+    ("first_trial=999", "first_trial + trials = 1001 > 1000"),
+    ("trials=0", "trials=0: need at least 1"),
+    ("policy_seed=-1", "policy_seed=-1: training seeds are >= 0"),
+    ("overwrite=all", "overwrite='all': the only value is overwrite=changed"),
+    ("video=first3", "video='first3': expected video=first:N (N >= 1, e.g. first:3) or video=all"),
+    ("video=first:2", "video=first:2 needs ssr.video.write_trial_video"),
+    ("view=window", "view='window': the only view is view=live"),
+    ("profile.eval.val_seed_base=101000", "profile.eval.seed_base=100000 and profile.eval.val_seed_base=101000 are "
+                                          "closer than 4000"),
+    ("out=/proc/self/nope", "out=/proc/self/nope cannot be written"),
+])
+def test_bad_values_are_named(tmp_path, override, want):
+    from ssr.sweep import BadInput, resolve
+
+    if "video=first:2" in override and importlib_has("ssr.video"):
+        pytest.skip("ssr.video exists on this branch")
+    with pytest.raises(BadInput) as e:
+        resolve(compose("method=oracle", "fold=row", "profile=smoke", f"out={tmp_path}", "trials=2", override))
+    assert want in str(e.value) and "\n" not in str(e.value)
+
+
+def importlib_has(module: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(module) is not None
+
+
+def test_unknown_names_list_the_valid_ones(capsys):
+    from ssr.sweeper import check_command_line
+
+    for argv, want in ((["method=ssr_cc", "fold=all"], "unknown method 'ssr_cc'; valid: ssr_ccd, ssr_l2cd"),
+                       (["method=oracle", "fold=stacks"], "valid: stack, row, unstack, vertical_square, all"),
+                       (["profile=laptop"], "unknown profile 'laptop'; valid: cpu, paper, smoke"),
+                       (["fold=glob(x*)"], "fold=glob(x*) matches no fold"),
+                       (["--cfg", "job", "method=oracle,nope"], "unknown method 'nope'"),
+                       (["fold=range(2)"], "not a range")):
+        with pytest.raises(SystemExit) as e:
+            check_command_line(argv)
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and want in err and len(err.splitlines()) == 1, err
+    check_command_line(["method=all", "fold=glob(*)", "env=choice(sim,shifted)", "policy_seed=0,1"])
+
+
+def test_hydra_syntax_expands_to_jobs():
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from ssr.sweeper import group_values
+
+    parse = OverridesParser.create().parse_override
+    assert group_values(parse("fold=all")) == ["stack", "row", "unstack", "vertical_square"]
+    assert group_values(parse("method=all"))[:2] == ["ssr_ccd", "ssr_l2cd"]
+    assert group_values(parse("fold=row,all,row")) == ["row", "stack", "unstack", "vertical_square"]
+    assert group_values(parse("fold=choice(unstack,row)")) == ["unstack", "row"]
+    assert group_values(parse("fold=glob(*stack)")) == ["stack", "unstack"]
+    cfg = compose("fold=all", "method=all")
+    assert cfg.fold == "all" and cfg.method.name == "all"   # --cfg job shows it unexpanded
+    proc = subprocess.run([sys.executable, "-m", "ssr.sweep", "--cfg", "job", "fold=all", "method=oracle"], cwd=REPO,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and "fold: all" in proc.stdout and "name: oracle" in proc.stdout, proc.stderr
+
+
+def test_job_threads_follow_slurm_or_affinity(monkeypatch):
+    from ssr import sweep as S
+
+    monkeypatch.delenv("SLURM_CPUS_PER_TASK", raising=False)
+    cpus = len(os.sched_getaffinity(0))
+    assert S.job_threads(3) == 3
+    monkeypatch.setattr(S, "_launcher_cfg", lambda: {})
+    assert S.job_threads(0) == cpus
+    monkeypatch.setattr(S, "_launcher_cfg", lambda: {"n_jobs": 2})
+    assert S.job_threads(0) == max(1, cpus // 2)
+    monkeypatch.setattr(S, "_launcher_cfg", lambda: {"cpus_per_task": 1})
+    assert S.job_threads(0) == 1
+    monkeypatch.setenv("SLURM_CPUS_PER_TASK", "6")
+    assert S.job_threads(0) == 6 and S.job_threads(1) == 1
+
+
+def test_one_failing_job_does_not_stop_the_others(tmp_path):
+    out = tmp_path / "runs"
+    proc = sweep("method=spot_q,oracle", "fold=row", "policy_seed=1", "trials=1", *SMOKE, f"out={out}", check=False)
+    assert proc.returncode == 1
+    assert read_trial_summary(trial_path(out, "oracle", "row", 0, policy_seed=1))["policy_seed"] == 1
+    assert "oracle    1/1 [0.21, 1.00]" in proc.stdout
+    lines = errors(proc)
+    assert lines[0] == "1 of 2 jobs failed (the others ran to the end):"
+    assert lines[1].startswith("  spot_q/row/s1: checkpoint ") and "spotq-row-s1.pt not found" in lines[1]
+    assert lines[1].endswith("python -m ssr.pretrain task=row profile=smoke seed=1") and len(lines) == 2
+
+
+def test_policy_seeds_sweep_into_their_own_folders(tmp_path):
+    """oracle and random ignore the policy seed, so the shipped seed-0 smoke checkpoints suffice."""
+    from analysis.io import load_trials
+
+    out = tmp_path / "runs"
+    proc = sweep("method=choice(oracle,random)", "fold=glob(r*)", "policy_seed=0,1", "trials=2", *SMOKE, f"out={out}")
+    assert sorted(p.relative_to(out).as_posix() for p in record_files(out)) == [
+        f"{m}/row/s{k}/trial_00{t}.mcap" for m in ("oracle", "random") for k in (0, 1) for t in (0, 1)]
+    df = load_trials([out])
+    assert len(df) == 8 and set(df["policy_seed"]) == {0, 1}
+    assert df.groupby("trial")["seed"].nunique().eq(1).all()                # seeds never change the scene
+    assert df.groupby(["method", "trial"])["progress_seq"].apply(lambda s: s.map(tuple).nunique()).eq(1).all()
+    assert "oracle s0" in proc.stdout and "random s1" in proc.stdout
+
+
+def test_ctrl_c_is_one_line_saying_how_to_resume(tmp_path):
+    out = tmp_path / "runs"
+    args = ["method=random", "fold=row", "trials=40", *SMOKE, f"out={out}"]
+    proc = subprocess.Popen([sys.executable, "-m", "ssr.sweep", *args], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 300
+    while len(record_files(out)) < 2 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    last = errors(err)
+    assert len(last) == 1 and last[0].startswith("interrupted: ") and f"are kept in {out}" in last[0]
+    n = int(last[0].split()[1])
+    assert n == len(record_files(out)) >= 2
+    assert last[0].endswith("resume with: python -m ssr.sweep " + " ".join(args))
+    assert not list(out.rglob("*.claim"))                                    # its claim was released
+
+
+def test_kill_at_random_points_then_resume_equals_an_uninterrupted_run(tmp_path):
+    """At least 10 kill -9 at random moments (start-up, mid-trial, around the rename and the index
+    write), then a resume: the tables equal those of a run that was never killed."""
+    from analysis.io import load_trials
+    from analysis.tables import build_all
+
+    args = ["method=oracle,random", "fold=stack", "trials=8", *SMOKE]
+    sweep(*args, f"out={tmp_path / 'ref'}")
+    out, rng, kills = tmp_path / "killed", random.Random(20261215), 0
+    cmd = [sys.executable, "-m", "ssr.sweep", *args, f"out={out}"]
+    for _ in range(40):
+        if kills >= 10:
+            break
+        have = len(record_files(out)) if out.exists() else 0
+        proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                start_new_session=True)
+        if kills % 3 == 0:                       # during start-up, the policy build or the first trial
+            time.sleep(rng.uniform(0.2, 3.0))
+        else:                                    # once this run has finished a trial: anywhere after it
+            deadline = time.time() + 120
+            while len(record_files(out) if out.exists() else []) <= have and time.time() < deadline \
+                    and proc.poll() is None:
+                time.sleep(0.01)
+            time.sleep(rng.uniform(0.0, 0.5))
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            kills += 1
+        proc.wait()
+        if proc.returncode == 0 and len(record_files(out)) == 16:
+            shutil.rmtree(out)                   # finished before a kill: start again so kills keep landing
+    assert kills >= 10
+    sweep(*args, f"out={out}")
+    drop = ["wall_s", "source"]
+    ref, got = (load_trials([d]).drop(columns=drop).sort_values(["method", "trial"]).reset_index(drop=True)
+                for d in (tmp_path / "ref", out))
+    assert ref.to_json() == got.to_json() and len(ref) == 16
+    assert sorted(r["path"] for r in index_rows(out)) == sorted(r["path"] for r in index_rows(tmp_path / "ref"))
+    a, b = build_all(ref), build_all(got)
+    assert all(a[k].to_json() == b[k].to_json() for k in a)
 
 
 def test_submitit_local_launcher(tmp_path):
     out = tmp_path / "runs"
-    sweep("method=oracle", "fold=stack", "trials=1", "profile=smoke", f"out={out}", "progress_bar=false",
-          "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5")
+    sweep("method=oracle", "fold=stack", "trials=1", *SMOKE, f"out={out}", "hydra/launcher=submitit_local",
+          "hydra.launcher.timeout_min=5")
     assert read_trial_summary(trial_path(out, "oracle", "stack", 0))["success"] in (True, False)
 
 
-def test_joblib_launcher(tmp_path):
+def test_joblib_launcher_uses_the_same_threads_as_a_plain_run(tmp_path):
     out = tmp_path / "runs"
-    sweep("method=random", "fold=stack,row", "trials=1", "profile=smoke", f"out={out}", "progress_bar=false",
-          "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
+    sweep("method=random", "fold=stack,row", "trials=1", *SMOKE, f"out={out}", "hydra/launcher=joblib",
+          "hydra.launcher.n_jobs=2")
     assert len(index_rows(out)) == 2
+    for path in record_files(out):
+        assert read_trial(path, images=False).metadata["provenance"]["torch_threads"] == 1
 
 
 @pytest.mark.parametrize("method", ["oracle", "random"])
@@ -103,8 +380,30 @@ def test_trial_is_deterministic(tmp_path, method):
     assert rows[0]["progress_seq"] == rows[1]["progress_seq"] and actions[0] == actions[1]
 
 
+@pytest.mark.parametrize("method", ["spot_q", pytest.param("ssr_ccd", marks=pytest.mark.xfail(
+    reason="SSR's correspondence scores differ by ~1e-7 between thread counts until the lead's pending "
+           "thread-independent scoring in ssr/correspond.py lands (issue 11 item 5)", strict=False))])
+def test_threads_1_and_2_give_identical_smoke_trials(tmp_path, method):
+    profile, env = load_profile("smoke"), load_env("sim")
+    before = torch.get_num_threads()
+    got = []
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            policy = build_method(method, "unstack", profile, env)
+            path = tmp_path / f"{threads}.mcap"
+            row = run_trial(method, policy, "unstack", 1, profile, env, path)
+            rec = read_trial(path, images=False)
+            assert rec.metadata["provenance"]["torch_threads"] == threads
+            got.append((row["progress_seq"], [s["action"] for s in rec.steps]))
+    finally:
+        torch.set_num_threads(before)
+    assert got[0] == got[1]
+
+
 def test_missing_checkpoint_or_demos_name_the_command(tmp_path):
     proc = sweep("method=spot_q", "fold=row", "trials=1", "profile=paper", f"out={tmp_path}", check=False)
-    assert proc.returncode != 0 and "python -m ssr.pretrain task=row profile=paper" in proc.stderr
+    assert proc.returncode == 1 and "python -m ssr.pretrain task=row profile=paper" in proc.stderr
+    assert errors(proc)[0].startswith("error: spot_q/row/s0: checkpoint ") and len(errors(proc)) == 1
     proc = sweep("method=ssr_ccd", "fold=row", "trials=1", "profile=paper", f"out={tmp_path}", check=False)
-    assert proc.returncode != 0 and ("python -m ssr.demos" in proc.stderr or "python -m ssr.pretrain" in proc.stderr)
+    assert proc.returncode == 1 and ("python -m ssr.demos" in proc.stderr or "python -m ssr.pretrain" in proc.stderr)

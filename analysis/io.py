@@ -9,6 +9,12 @@ with a dot (``.damaged/``) and files not named exactly ``trial_<n>.mcap`` (``*.r
 are never read. Problems are never silent: bad columns or values raise
 :class:`TrialDataError` naming them; skipped files are counted in one :class:`AnalysisWarning`.
 
+``policy_seed`` (the training seed of the method's checkpoints, part of the trial key) may be
+missing: it is 0 then, as for every record made before policy seeds.
+
+Only ``trial_<digits>.mcap`` files outside hidden folders are records (the rule of
+``ssr.runs.is_record``): ``*.recovered.mcap``, ``.damaged/`` and ``.hydra/`` are never read.
+
 ``had_reversal`` may be missing (column or value): it is derived from ``progress_seq``. When
 both are present and disagree, ``progress_seq`` (the evidence) wins and a warning counts the
 rows, because the metric definition is "any drop of progress from one action to the next".
@@ -153,6 +159,8 @@ def validate_trials(df: pd.DataFrame, source: str = "trials") -> pd.DataFrame:
         out[c] = _as_str(out[c], c, source)
     out["policy_seed"] = _as_int(out["policy_seed"], "policy_seed", source, lo=0)
     out["trial"] = _as_int(out["trial"], "trial", source, lo=0)
+    seeds = out["policy_seed"] if "policy_seed" in out.columns else pd.Series(0, index=out.index)
+    out["policy_seed"] = _as_int(seeds.map(lambda v: 0 if _missing(v) else v), "policy_seed", source, lo=0)
     out["seed"] = _as_int(out["seed"], "seed", source)
     out["n_actions"] = _as_int(out["n_actions"], "n_actions", source, lo=0)
     out["ideal_actions"] = _as_int(out["ideal_actions"], "ideal_actions", source, lo=1)

@@ -115,7 +115,7 @@ def run_job(cfg: DictConfig | FinetuneJobCfg) -> list[dict]:
     from ssr.checkpoints import REPO, CheckpointError
     from ssr.demos import DemoError
     from ssr.methods import other_tasks
-    from ssr.sweep import _threads
+    from ssr.sweep import job_threads
 
     job = cfg if isinstance(cfg, FinetuneJobCfg) else OmegaConf.to_object(cfg)
     recipe = FinetuneRecipe(**{f.name: getattr(job, f.name) for f in fields(FinetuneRecipe)})
@@ -125,7 +125,7 @@ def run_job(cfg: DictConfig | FinetuneJobCfg) -> list[dict]:
         recipe.validate()
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
-    torch.set_num_threads(_threads(cfg) if isinstance(cfg, DictConfig) else max(1, job.threads))
+    torch.set_num_threads(job_threads(int(job.threads)))
     ckpt, demos = REPO / job.checkpoint_dir, REPO / job.demo_dir
     out = REPO / job.out if job.out else ckpt
     metas = []
@@ -146,11 +146,27 @@ def main(cfg: DictConfig) -> list[dict]:
     return run_job(cfg)
 
 
-if __name__ == "__main__":
-    from ssr.sweep import expand_argv
+def expand_folds(argv: list[str]) -> list[str]:
+    """``fold=all`` -> one job per task. (The sweep's Hydra sweeper does this for the sweep; this
+    app still rewrites its own command line until it uses that sweeper.)"""
+    from ssr.config import TASKS
 
+    out = []
+    for arg in argv:
+        key, _, value = arg.partition("=")
+        if key == "fold":
+            folds = list(TASKS) if value == "all" else value.split(",")
+            bad = [f for f in folds if f not in TASKS]
+            if bad:
+                raise SystemExit(f"error: unknown fold {bad[0]!r}; valid: {', '.join(TASKS)}, all")
+            arg = "fold=" + ",".join(folds)
+        out.append(arg)
+    return out
+
+
+if __name__ == "__main__":
     try:
-        sys.argv = [sys.argv[0]] + expand_argv(sys.argv[1:])
+        sys.argv = [sys.argv[0]] + expand_folds(sys.argv[1:])
     except SystemExit as e:
         print(e, file=sys.stderr)
         sys.exit(2)

@@ -1,6 +1,6 @@
 """Screenshot the Rerun viewer headless: ``python docs/rerun_screenshot.py VIEW.rrd OUT.png [--step K]``.
 
-Made docs/fig5_rerun.png from ``python -m ssr.view results/cpu/examples --save /tmp/ex.rrd``
+Made docs/fig5_rerun.png from ``python -m ssr.view results/cpu-v1/examples --save /tmp/ex.rrd``
 (step 3). Needs a Vulkan adapter: on a machine without a GPU, Mesa's lavapipe
 (``apt-get install mesa-vulkan-drivers``; WGPU_BACKEND=vulkan is set here). Uses rerun-sdk's
 experimental ViewerClient (0.41): spawn a headless viewer, open the file, seek, save.

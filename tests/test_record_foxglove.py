@@ -183,7 +183,7 @@ def test_observer_errors_never_fail_the_trial(tmp_path):
 
 
 def test_old_records_read_steps_from_log_time():
-    example = REPO / "results" / "cpu" / "examples" / "ssr_ccd-row-000.mcap"
+    example = REPO / "results" / "cpu-v1" / "examples" / "ssr_ccd-row-000.mcap"
     if not example.exists():
         pytest.skip("no committed example record")
     rec = R.read_trial(example)

@@ -532,9 +532,9 @@ def test_figure6_colours_seeds_table5_and_labels() -> None:
 
 # --- the committed comparison ----------------------------------------------------------------
 def test_committed_cpu_results_still_build(tmp_path, capsys) -> None:
-    """results/cpu (old layout, no policy_seed, no records) gives the committed numbers."""
-    committed = json.loads((REPO / "results" / "cpu" / "tables.json").read_text())
-    rc, out, err = run_main([str(REPO / "results" / "cpu"), "--format", "json", "--out",
+    """results/cpu-v1 (old layout, no policy_seed, no records) gives the committed numbers."""
+    committed = json.loads((REPO / "results" / "cpu-v1" / "tables.json").read_text())
+    rc, out, err = run_main([str(REPO / "results" / "cpu-v1"), "--format", "json", "--out",
                              str(tmp_path)], capsys)
     assert rc == 0 and "profile cpu is compared with the paper" in err
     doc = json.loads(out)

@@ -67,7 +67,7 @@ def test_cli_video_folder_writes_one_per_trial(tmp_path, capsys):
 
 
 def test_committed_example_video_frame_count(tmp_path):
-    example = Path(__file__).resolve().parent.parent / "results" / "cpu" / "examples" / "ssr_ccd-row-000.mcap"
+    example = Path(__file__).resolve().parent.parent / "results" / "cpu-v1" / "examples" / "ssr_ccd-row-000.mcap"
     if not example.exists():
         pytest.skip("no committed example record")
     n, _ = n_frames(video.write_trial_video(example, tmp_path / "ex.mp4"))

@@ -523,6 +523,20 @@ def live_view(url: str | None = None, save_dir: str | Path | None = None, spawn:
         record.OBSERVERS.remove(lg)
 
 
+_STREAM: dict = {}
+
+
+def stream_trial(mcap_path: str | Path) -> None:
+    """The sweep's ``view=live`` hook: log a finished trial record to a Rerun viewer spawned on
+    the first call (one viewer per process), under its ``/<method>/<fold>/.../trial_NNN`` path."""
+    if "rec" not in _STREAM:
+        rec = rr.RecordingStream("see-spot-run-live")
+        rec.spawn()
+        _STREAM["rec"] = rec
+    trial = load([mcap_path])[0]
+    log_trial(_STREAM["rec"], trial, trial_prefix(trial))
+
+
 # ------------------------------------------------------------------------------ CLI
 
 

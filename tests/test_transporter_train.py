@@ -215,7 +215,7 @@ def test_cli_trains_resumes_and_writes_the_checkpoint(tmp_path, fake_demo_module
 
 
 def test_cli_sigterm_saves_the_resume_state(tmp_path, fake_demo_module):
-    timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGTERM))
+    timer = threading.Timer(2.5, os.kill, (os.getpid(), signal.SIGTERM))  # after the model is built, even on a loaded machine
     timer.start()
     try:
         res = main(["fold=stack", "profile=smoke", "steps=100000"], root=tmp_path)

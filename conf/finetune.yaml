@@ -4,9 +4,9 @@
 defaults:
   - finetune_schema
   - profile: cpu
+  - fold: stack             # conf/fold/: the held-out test task whose demos are used, or "all"
   - _self_
 
-fold: stack                 # the held-out test task whose demos are used, or "all" on the command line
 seed: 0                     # base checkpoints spotq-<base>-s<seed>.pt -> spotq-<base>-ft-<fold>-s<seed>.pt
 # The recipe (train_offline.py, SSR fine-tuning branch, August 2021):
 steps: 333                  # optimiser steps per base policy (batch 1)

@@ -3,7 +3,6 @@ and the batched form agreeing bit for bit with the per-pair reference."""
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -272,15 +271,16 @@ def test_shape_and_argument_errors_are_clear():
         f_corr_batched(np.zeros((1, 2, A, D)), [0], np.zeros((1, A, D)), xy, "ccd")
 
 
-def test_batched_is_fast_at_full_size():
-    """A = 8 * 64 * 64, D = 64, M = 3, N = 2: no Python loop over A (~0.05 s on one core)."""
+def test_batched_runs_at_full_size_and_matches_the_reference():
+    """A = 8 * 64 * 64, D = 64, M = 3, N = 2 (the cpu profile's shapes); its speed is a figure
+    (``python -m ssr.bench ssr``), not a test."""
     R, px, D, M, N = 8, 64, 64, 3, 2
     g = torch.Generator().manual_seed(1)
     H_d, H_l = torch.rand(M, N, R * px * px, D, generator=g), torch.rand(M, R * px * px, D, generator=g)
-    t = time.perf_counter()
     b = f_corr_batched(H_d, [5, 7], H_l, action_xy(R, px), "ccd")
-    assert time.perf_counter() - t < 3.0
     assert b.a_l.shape == (M, N) and (b.a_rematch >= 0).all()
+    r = f_corr_full(H_d[2, 1], 7, H_l[2], action_xy(R, px), "ccd")
+    assert (r.a_l, r.a_rematch, r.ccd) == (b.a_l[2, 1], b.a_rematch[2, 1], b.ccd[2, 1])
 
 
 def test_select_pair_ties_counts_and_breaks_by_l2cd():

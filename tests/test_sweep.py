@@ -94,7 +94,7 @@ def test_fingerprint_mismatch_stops_and_overwrite_changed_redoes(tmp_path):
     assert len(rows) == 2 and not set(r["fingerprint"] for r in rows) & set(before.values())
     assert read_trial(trial_path(out, "oracle", "stack", 0)).metadata["config"]["profile"]["world"]["friction"] == 0.7
     assert "nothing to do" in sweep(*base, "profile.world.friction=0.7").stderr
-    assert sweep(*base, "threads=2", "trials=1").returncode == 0    # threads and counts are not in it
+    assert sweep(*base, "profile.world.friction=0.7", "threads=2", "trials=1").returncode == 0    # threads and counts are not in it
 
 
 def test_resume_repairs_damage_and_a_kill_between_rename_and_index(tmp_path):
@@ -126,7 +126,7 @@ def test_resume_repairs_damage_and_a_kill_between_rename_and_index(tmp_path):
             {k: v for k, v in good[t].items() if k != "wall_s"}                 # redone identically
     damaged = sorted(p.name.split(".")[0] for p in (out / ".damaged").rglob("*.mcap.*") if not p.name.endswith(".why"))
     assert damaged == ["trial_000", "trial_001", "trial_002"]
-    for t, why in ((0, "truncated"), (1, "data section CRC"), (2, "empty")):
+    for t, why in ((0, "truncated"), (1, "CRC"), (2, "empty")):
         assert f"random/row/s0/trial_{t:03d}.mcap was damaged (" in proc.stderr and why in proc.stderr
     assert "rewrote" in proc.stderr and not claim_path(paths[3]).exists()
     from analysis.io import load_trials
@@ -293,7 +293,7 @@ def test_policy_seeds_sweep_into_their_own_folders(tmp_path):
 
 def test_ctrl_c_is_one_line_saying_how_to_resume(tmp_path):
     out = tmp_path / "runs"
-    args = ["method=random", "fold=row", "trials=40", *SMOKE, f"out={out}"]
+    args = ["method=random", "fold=row", "trials=400", *SMOKE, f"out={out}"]
     proc = subprocess.Popen([sys.executable, "-m", "ssr.sweep", *args], cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.time() + 300

@@ -21,7 +21,8 @@ from __future__ import annotations
 from typing import Optional
 
 # Row order of every table and figure: the paper's methods as in its tables, then ours.
-METHOD_ORDER = ("transporter", "ssr_l2cd", "ssr_ccd", "spot_q", "oracle", "random")
+METHOD_ORDER = ("transporter", "ssr_l2cd", "ssr_ccd", "ssr_l2cd_ft", "ssr_ccd_ft", "spot_q", "oracle",
+                "random")
 
 # Our method name -> the paper's row label. oracle and random have no paper values.
 METHOD_LABELS: dict[str, str] = {

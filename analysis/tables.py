@@ -40,7 +40,7 @@ METHOD_ORDER = paper.METHOD_ORDER
 TASK_ORDER = ("stack", "unstack", "row", "vertical_square", "average")
 ENV_ORDER = ("sim", "shifted", "real")
 PROFILE_ORDER = ("paper", "cpu", "smoke")
-COMPARISONS = (("ssr_ccd", "ssr_l2cd"), ("ssr_ccd", "transporter"))
+COMPARISONS = (("ssr_ccd", "ssr_l2cd"), ("ssr_ccd", "transporter"), ("ssr_ccd_ft", "ssr_ccd"))
 PAIR_KEY = ["profile", "task", "env", "policy_seed", "trial"]
 SIM = "sim"
 SWEEP_HINT = "python -m ssr.sweep method=ssr_ccd fold=all"

@@ -294,8 +294,11 @@ def test_policy_seeds_sweep_into_their_own_folders(tmp_path):
 def test_ctrl_c_is_one_line_saying_how_to_resume(tmp_path):
     out = tmp_path / "runs"
     args = ["method=random", "fold=row", "trials=400", *SMOKE, f"out={out}"]
+    # SIGINT back to its default in the child: a test run started in the background by a
+    # non-interactive shell inherits SIGINT ignored, and Python keeps an ignored SIGINT ignored.
     proc = subprocess.Popen([sys.executable, "-m", "ssr.sweep", *args], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 300
     while len(record_files(out)) < 2 and time.time() < deadline and proc.poll() is None:
         time.sleep(0.05)
@@ -380,9 +383,7 @@ def test_trial_is_deterministic(tmp_path, method):
     assert rows[0]["progress_seq"] == rows[1]["progress_seq"] and actions[0] == actions[1]
 
 
-@pytest.mark.parametrize("method", ["spot_q", pytest.param("ssr_ccd", marks=pytest.mark.xfail(
-    reason="SSR's correspondence scores differ by ~1e-7 between thread counts until the lead's pending "
-           "thread-independent scoring in ssr/correspond.py lands (issue 11 item 5)", strict=False))])
+@pytest.mark.parametrize("method", ["spot_q", "ssr_ccd"])  # ssr_ccd: float64, quantised scores (correspond.py)
 def test_threads_1_and_2_give_identical_smoke_trials(tmp_path, method):
     profile, env = load_profile("smoke"), load_env("sim")
     before = torch.get_num_threads()

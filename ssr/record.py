@@ -579,8 +579,10 @@ def _decode_image(msg: Any) -> np.ndarray:
 
 
 def _bad(path: Path, what: str) -> RecordError:
-    return RecordError(f"{path}: MCAP file is truncated or corrupt ({what}); read_trial(path, recover=True) or "
-                       f"`python -m ssr.record recover {path}` gets what it holds")
+    err = RecordError(f"{path}: MCAP file is truncated or corrupt ({what}); read_trial(path, recover=True) or "
+                      f"`python -m ssr.record recover {path}` gets what it holds")
+    err.what = what  # the short reason, for one-line reports
+    return err
 
 
 def _records(path: Path) -> Iterator[Any]:

@@ -71,7 +71,7 @@ def inspect(path: Path, expect: Mapping[str, object], fingerprint: str) -> Recor
     try:
         summary = validate_trial(path)
     except (RecordError, OSError) as e:
-        return RecordState("damaged", detail=str(e).split(": ", 1)[-1].split(";")[0])
+        return RecordState("damaged", detail=getattr(e, "what", None) or str(e).split(": ", 1)[-1].split(";")[0])
     wrong = [k for k, v in expect.items() if summary.get(k, 0 if k == "policy_seed" else None) != v]
     if wrong:
         got = ", ".join(f"{k}={summary.get(k)!r}" for k in wrong)

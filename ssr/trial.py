@@ -12,7 +12,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from ssr.config import TASKS, EnvCfg, Profile
-from ssr.quiet import pybullet_quiet
+from ssr.quiet import pybullet_quiet, sigint_deferred
 from ssr.record import TrialWriter
 
 with pybullet_quiet():  # pybullet's import banner
@@ -78,7 +78,7 @@ def run_trial(method: str, policy, fold: str, trial: int, profile: Profile, env_
     fingerprint: ``{"sha256": hex, "inputs": dict}`` (``ssr.fingerprint``), stored as the record's
     ``fingerprint`` metadata and as ``fingerprint`` in the summary."""
     seed = trial_seed(profile, fold, trial)
-    with pybullet_quiet():  # pybullet's "argv[0]=" on connect
+    with pybullet_quiet(), sigint_deferred():  # pybullet's "argv[0]=" on connect; no half-made client
         world = BlockWorld(fold, profile, env_cfg)
     t_start = time.perf_counter()
     torch = sys.modules.get("torch")

@@ -376,3 +376,17 @@ def test_tab_completion_lists_the_choices():
     proc = subprocess.run([sys.executable, "-m", "ssr.sweep", "-sc", "query=bash"], cwd=REPO, capture_output=True,
                           text=True, timeout=120, env=env)
     assert set(proc.stdout.split()) == {f"fold={f}" for f in (*TASKS, "all")}, proc.stderr
+
+
+def test_ctrl_c_is_held_back_until_pybullet_has_connected():
+    import signal
+
+    from ssr.quiet import sigint_deferred
+
+    reached_end = False
+    with pytest.raises(KeyboardInterrupt):
+        with sigint_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)       # a Python handler would have raised here
+            reached_end = True
+    assert reached_end and signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -94,7 +94,8 @@ def test_fingerprint_mismatch_stops_and_overwrite_changed_redoes(tmp_path):
     assert len(rows) == 2 and not set(r["fingerprint"] for r in rows) & set(before.values())
     assert read_trial(trial_path(out, "oracle", "stack", 0)).metadata["config"]["profile"]["world"]["friction"] == 0.7
     assert "nothing to do" in sweep(*base, "profile.world.friction=0.7").stderr
-    assert sweep(*base, "profile.world.friction=0.7", "threads=2", "trials=1").returncode == 0    # threads and counts are not in it
+    proc = sweep(*base, "profile.world.friction=0.7", "threads=2", "trials=1", "profile.eval.trials=7")
+    assert "nothing to do" in proc.stderr                          # threads and trial counts are not in it
 
 
 def test_resume_repairs_damage_and_a_kill_between_rename_and_index(tmp_path):
@@ -126,8 +127,9 @@ def test_resume_repairs_damage_and_a_kill_between_rename_and_index(tmp_path):
             {k: v for k, v in good[t].items() if k != "wall_s"}                 # redone identically
     damaged = sorted(p.name.split(".")[0] for p in (out / ".damaged").rglob("*.mcap.*") if not p.name.endswith(".why"))
     assert damaged == ["trial_000", "trial_001", "trial_002"]
-    for t, why in ((0, "truncated"), (1, "CRC"), (2, "empty")):
-        assert f"random/row/s0/trial_{t:03d}.mcap was damaged (" in proc.stderr and why in proc.stderr
+    for t, why in ((0, "(no closing magic)"), (1, "CRC"), (2, "(empty)")):   # a flip fails a chunk or the data CRC
+        line = next(x for x in errors(proc) if f"random/row/s0/trial_{t:03d}.mcap was damaged (" in x)
+        assert why in line and line.endswith("redoing it")
     assert "rewrote" in proc.stderr and not claim_path(paths[3]).exists()
     from analysis.io import load_trials
 

@@ -194,26 +194,40 @@ def compose(*overrides):
     ("policy_seed=-1", "policy_seed=-1: training seeds are >= 0"),
     ("overwrite=all", "overwrite='all': the only value is overwrite=changed"),
     ("video=first3", "video='first3': expected video=first:N (N >= 1, e.g. first:3) or video=all"),
-    ("video=first:2", "video=first:2 needs ssr.video.write_trial_video"),
+    ("video=first:2", "video=first:2 needs ssr.video_not_in_this_checkout.write_trial_video, but "
+                      "ssr.video_not_in_this_checkout is not in this checkout; run without video= or update the code"),
     ("view=window", "view='window': the only view is view=live"),
     ("profile.eval.val_seed_base=101000", "profile.eval.seed_base=100000 and profile.eval.val_seed_base=101000 are "
                                           "closer than 4000"),
     ("out=/proc/self/nope", "out=/proc/self/nope cannot be written"),
 ])
-def test_bad_values_are_named(tmp_path, override, want):
+def test_bad_values_are_named(tmp_path, monkeypatch, override, want):
+    from ssr import hooks
     from ssr.sweep import BadInput, resolve
 
-    if "video=first:2" in override and importlib_has("ssr.video"):
-        pytest.skip("ssr.video exists on this branch")
+    monkeypatch.setattr(hooks, "VIDEO_HOOK", ("ssr.video", "write_trial_video") if "first:2" not in override
+                        else ("ssr.video_not_in_this_checkout", "write_trial_video"))
     with pytest.raises(BadInput) as e:
         resolve(compose("method=oracle", "fold=row", "profile=smoke", f"out={tmp_path}", "trials=2", override))
     assert want in str(e.value) and "\n" not in str(e.value)
 
 
-def importlib_has(module: str) -> bool:
-    import importlib.util
+def test_video_and_live_view_hooks(tmp_path, monkeypatch):
+    """video=first:N writes trial_NNN.mp4 beside the first N records (and, on a resume, for complete
+    trials that lack one); view=live hands every finished record to ssr.view.stream_trial."""
+    import ssr.view
+    from ssr.sweep import run_job
 
-    return importlib.util.find_spec(module) is not None
+    streamed = []
+    monkeypatch.setattr(ssr.view, "stream_trial", streamed.append, raising=False)
+    out = tmp_path / "runs"
+    base = ("method=oracle", "fold=row", "profile=smoke", "progress_bar=false", f"out={out}", "trials=2")
+    got = run_job(compose(*base, "video=first:1", "view=live"))
+    assert got["ran"] == 2 and streamed == [trial_path(out, "oracle", "row", t) for t in (0, 1)]
+    mp4 = [trial_path(out, "oracle", "row", t).with_suffix(".mp4") for t in (0, 1)]
+    assert mp4[0].stat().st_size > 1000 and not mp4[1].exists()
+    assert run_job(compose(*base, "video=first:2"))["ran"] == 0 and mp4[1].stat().st_size > 1000
+    assert len(record_files(out)) == 2                               # the mp4s are not records
 
 
 def test_unknown_names_list_the_valid_ones(capsys):

@@ -128,13 +128,18 @@ def test_ccd_rejects_the_uninformative_policy_and_l2cd_does_not():
     assert np.isnan(d["ccd"]).all() and d["a_rematch"] is None
 
 
-def test_masks_reach_both_frames_and_forbid_actions():
-    masks = Masks()
-
+def without_live_centre(masks: "Masks"):
+    """A mask function: ``masks`` (recording its calls) with the live block's centre pixel forbidden."""
     def no_live_centre(height, primitive, dil, px):
         mk = masks(height, primitive, dil, px)
         mk[LIVE] = False
         return mk
+    return no_live_centre
+
+
+def test_masks_reach_both_frames_and_forbid_actions():
+    masks = Masks()
+    no_live_centre = without_live_centre(masks)
 
     pol = make([PatchEmbedder()], mask_fn=no_live_centre)
     action, d = pol.act(obs())
@@ -249,11 +254,7 @@ def test_empty_masks_fall_back_to_all_actions_with_a_note():
 
 def test_masks_false_ablation_lets_masked_actions_win_and_is_recorded():
     masks = Masks()
-
-    def no_live_centre(height, primitive, dil, px):
-        mk = masks(height, primitive, dil, px)
-        mk[LIVE] = False
-        return mk
+    no_live_centre = without_live_centre(masks)
 
     masked, d_on = make([PatchEmbedder()], mask_fn=no_live_centre).act(obs())
     assert (masked.row, masked.col) != LIVE

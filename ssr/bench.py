@@ -1,7 +1,7 @@
 """Benchmarks that print numbers. The last line of output is one JSON object.
 
     python -m ssr.bench world [trials=N] [seed=S] [profile=cpu]   # physics, rendering, oracle
-    python -m ssr.bench spotq [profile=cpu]                       # Q-network cost and training speed
+    python -m ssr.bench spotq [profile=cpu] [repeats=5]           # Q-network cost and training speed (median)
     python -m ssr.bench ssr [profile=cpu] [repeats=R]             # one SSR decision, cached vs literal
     python -m ssr.bench topple [profile=cpu] [towers=N]           # off-centre grasps on unstack towers
 
@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         print("error: choose one of: world, spotq, ssr, topple", file=sys.stderr)
         return 2
     what, kw = argv[0], dict(a.split("=", 1) for a in argv[1:])
-    allowed = {"world": {"trials", "seed", "profile"}, "spotq": {"profile"}, "ssr": {"profile", "repeats"},
+    allowed = {"world": {"trials", "seed", "profile"}, "spotq": {"profile", "repeats"}, "ssr": {"profile", "repeats"},
                "topple": {"profile", "towers"}}[what]
     if set(kw) - allowed:
         print(f"error: unknown option(s) {sorted(set(kw) - allowed)} for {what}; valid: {sorted(allowed)}", file=sys.stderr)
@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         from ssr.spotq.bench import bench_spotq
 
-        result = bench_spotq(profile)
+        result = bench_spotq(profile, repeats=int(kw.get("repeats", 5)))
     print(json.dumps(result))
     return 0
 

@@ -4,7 +4,10 @@
 - forward_ms: one observation, all R rotations, no grad (median of ``repeats``), profile network;
 - train_step_ms: one backprop (batch 1, one rotation, forward + backward + optimiser step);
 - train_actions_per_s: a short real training run on the world (``train_actions`` actions,
-  physics, forwards and backprops included; the first trial's reset included);
+  physics, forwards and backprops included; the first trial's reset included), median of
+  ``repeats`` runs (``train_actions_per_s_runs`` lists them);
+- train_actions_per_cpu_s: the same runs per second of this process's CPU time, median: what one
+  core gives even when other processes share the machine;
 - peak_rss_mb: peak resident memory of this process so far;
 - paper: the paper profile's network (DenseNet-121 trunks, 224 px, 16 rotations, 640 px
   padded input): forward_ms for all 16 rotations, measured on ``paper_rotations`` rotations
@@ -75,12 +78,12 @@ def bench_training(profile_name: str = "cpu", task: str = "stack", train_actions
     with tempfile.TemporaryDirectory() as tmp:
         trainer = SpotQTrainer(task, prof, run_dir=f"{tmp}/run", checkpoint_dir=f"{tmp}/ck", progress_bar=False)
         torch.set_num_threads(threads)  # keep the caller's thread count, not spotq.threads
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         trainer.train()
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - cpu
     c = trainer.c
-    return {"train_actions_per_s": round(c.actions / wall, 3), "train_wall_s": round(wall, 2),
-            "train_actions": c.actions, "train_steps": c.train_steps, "task": task}
+    return {"train_actions_per_s": round(c.actions / wall, 3), "train_actions_per_cpu_s": round(c.actions / cpu, 3),
+            "train_wall_s": round(wall, 2), "train_actions": c.actions, "train_steps": c.train_steps, "task": task}
 
 
 def bench_paper(rotations: int = 2) -> dict:
@@ -100,7 +103,7 @@ def bench_paper(rotations: int = 2) -> dict:
 
 
 def bench_spotq(profile_name: str = "cpu", train_actions: int = 30, paper_rotations: int = 2,
-                threads: int | None = None) -> dict:
+                threads: int | None = None, repeats: int = 5) -> dict:
     """All SPOT-Q measurements (see the module docstring).
 
     threads: torch threads; default the profile's ``spotq.threads`` (what training uses). On a
@@ -108,7 +111,11 @@ def bench_spotq(profile_name: str = "cpu", train_actions: int = 30, paper_rotati
     torch.set_num_threads(threads or load_profile(profile_name).spotq.threads)
     out = {"profile": profile_name, "threads": torch.get_num_threads(), **bench_network(profile_name)}
     if train_actions > 0:
-        out.update(bench_training(profile_name, train_actions=train_actions))
+        runs = [bench_training(profile_name, train_actions=train_actions) for _ in range(max(1, repeats))]
+        out.update(runs[-1])
+        for key in ("train_actions_per_s", "train_actions_per_cpu_s"):
+            out[key] = float(np.median([r[key] for r in runs]))
+        out["train_actions_per_s_runs"] = [r["train_actions_per_s"] for r in runs]
     out["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     if paper_rotations > 0:
         out["paper"] = bench_paper(paper_rotations)

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test sweep demos pretrain bench tables clean-venv
+.PHONY: venv test sweep comparison demos pretrain bench tables clean-venv
 
 venv: $(STAMP)
 
@@ -22,6 +22,18 @@ test: venv
 
 sweep: venv
 	$(BIN)/python -m ssr.sweep method=ssr_ccd fold=all
+
+# The committed comparison (results/cpu): every learned method for policy seeds 0-2, the oracle once
+# (it has no learned parts), SSR-CCD in the shifted env (Table 5: 25 trials per task; the
+# paper's real robot had 10); finished trials are skipped.
+SEEDS ?= 0,1,2
+JOBS ?= hydra/launcher=joblib hydra.launcher.n_jobs=2
+comparison: venv
+	$(BIN)/python -m ssr.sweep method=ssr_ccd,ssr_l2cd,ssr_ccd_ft,spot_q,transporter fold=all policy_seed=$(SEEDS) $(JOBS)
+	$(BIN)/python -m ssr.sweep method=oracle fold=all $(JOBS)
+	$(BIN)/python -m ssr.sweep method=ssr_ccd fold=all env=shifted trials=25 policy_seed=$(SEEDS) $(JOBS)
+	$(BIN)/python analysis/tables.py runs/cpu --out results/cpu
+	cp runs/cpu/index.jsonl results/cpu/index.jsonl
 
 demos: venv
 	$(BIN)/python -m ssr.demos task=all n=2

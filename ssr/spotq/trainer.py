@@ -208,6 +208,10 @@ class SpotQTrainer:
     def shipped_path(self) -> Path:
         return checkpoint_path(self.task, self.profile.name, self.checkpoint_dir, self.seed)
 
+    @property
+    def curve_title(self) -> str:
+        return f"SPOT-Q {self.task} ({self.profile.name}, seed {self.seed})"
+
     def _train_world_profile(self) -> Profile:
         return replace(self.profile, world=replace(self.profile.world, max_trial_actions=self.cfg.trial_actions))
 
@@ -432,6 +436,7 @@ class SpotQTrainer:
         if self.curve:
             self.curve[-1]["val_success"] = final["success_rate"]
             write_curve_csv(self.run_dir / "learning_curve.csv", self.curve)
+            plot_curve(self.run_dir / "learning_curve.png", self.curve, self.curve_title)  # with the final point
         chosen, state, selected = final, None, "final"
         if self.best is not None and self._rank(self.best) > self._rank({**final, "val_actions": final["actions"]}):
             chosen, state, selected = self.best, self.best["state_dict"], f"snapshot@{self.best['actions']}"
@@ -477,7 +482,7 @@ class SpotQTrainer:
         os.replace(tmp, self.resume_path)
         write_curve_csv(self.run_dir / "learning_curve.csv", self.curve)
         if plot:
-            plot_curve(self.run_dir / "learning_curve.png", self.curve, f"SPOT-Q {self.task} ({self.profile.name})")
+            plot_curve(self.run_dir / "learning_curve.png", self.curve, self.curve_title)
 
     def load_resume(self) -> bool:
         """Restore from ``resume.pt`` if it exists; returns whether it did."""

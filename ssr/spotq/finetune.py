@@ -46,15 +46,14 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from ssr.checkpoints import REPO, CheckpointError, read_sidecar
 from ssr.config import check_task, load_profile
+from ssr.spotq.loss import spotq_loss
 from ssr.spotq.masks import action_mask
 from ssr.spotq.network import QNetwork
 from ssr.spotq.policy import CHECKPOINT_DIR, SpotQEmbedder, load_spotq_file
 from ssr.spotq.rewards import action_outcome, masked_max, trial_rewards, two_step_label
-from ssr.spotq.trainer import HUBER_BETA
 from ssr.types import Action
 from ssr.world.geometry import PRIMITIVES
 
@@ -213,16 +212,12 @@ def finetune_step(net: QNetwork, opt: torch.optim.Optimizer, color: np.ndarray, 
                   masked_zero_term: bool = True) -> float:
     """One optimiser step towards ``label`` at ``action``; returns the loss before the step.
 
-    Same loss as ``SpotQTrainer.backprop``: Huber(Q(action), label) + [masked_zero_term and the
-    argmax of the unmasked Q map of the action's rotation is outside ``mask`` (px, px)] x
-    Huber(Q(argmax), 0)."""
+    Same loss as ``SpotQTrainer.backprop`` (``loss.spotq_loss``): Huber(Q(action), label) +
+    [masked_zero_term and the argmax of the unmasked Q map of the action's rotation is outside
+    ``mask`` (px, px)] x Huber(Q(argmax), 0)."""
     set_mode(net, train)
     out = net.forward_rotation(color[None], depth[None], action.primitive, [action.rot])[0]
-    pred = out[action.row, action.col]
-    loss = F.smooth_l1_loss(pred, torch.tensor(float(label), device=pred.device), beta=HUBER_BETA)
-    r, c = divmod(int(out.detach().argmax()), net.px)
-    if masked_zero_term and not mask[r, c]:
-        loss = loss + F.smooth_l1_loss(out[r, c], torch.zeros((), device=pred.device), beta=HUBER_BETA)
+    loss, _ = spotq_loss(out, action.row, action.col, label, mask, masked_zero_term)
     opt.zero_grad(set_to_none=True)
     loss.backward()
     opt.step()

@@ -47,10 +47,10 @@ from typing import Callable, Optional
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from ssr.checkpoints import REPO, git_commit, read_sidecar, save_checkpoint
 from ssr.config import TASKS, Profile, check_task
+from ssr.spotq.loss import spotq_loss
 from ssr.spotq.masks import action_mask
 from ssr.spotq.network import QNetwork
 from ssr.spotq.policy import (SpotQEmbedder, SpotQPolicy, checkpoint_path, evaluate_greedy, masked_argmax,
@@ -65,7 +65,6 @@ TRAIN_SEED_BASE = 1_000_000       # training scenes: TRAIN_SEED_BASE * (task ind
 VAL_TASK_STRIDE = 1000            # validation scenes: eval.val_seed_base + 1000 * task index + i
 REPLAY_BUDGET_BYTES = 1 << 30     # replay capacity = min(train_actions, this / bytes per entry)
 EPS_START, EPS_MIN = 0.5, 0.01
-HUBER_BETA = 1.0
 FAIL_ENDS = ("left_workspace", "unstable", "topple")
 PLOT_EVERY_S = 60.0
 RESUME_FORMAT = 1
@@ -312,15 +311,11 @@ class SpotQTrainer:
                  mask: np.ndarray) -> float:
         """One optimiser step on one executed action; returns Q at the action before the step.
 
-        Loss: Huber(Q(action), label) + [argmax of the unmasked Q map of the action's rotation is
-        masked] * Huber(Q(argmax), 0)."""
+        Loss: ``loss.spotq_loss``: Huber(Q(action), label) + [argmax of the unmasked Q map of the
+        action's rotation is masked] * Huber(Q(argmax), 0)."""
         self.net.train()
         out = self.net.forward_rotation(color[None], depth[None], action.primitive, [action.rot])[0]
-        pred = out[action.row, action.col]
-        loss = F.smooth_l1_loss(pred, torch.tensor(float(label), device=pred.device), beta=HUBER_BETA)
-        r, c = divmod(int(out.detach().argmax()), self.px)
-        if not mask[r, c]:
-            loss = loss + F.smooth_l1_loss(out[r, c], torch.zeros((), device=pred.device), beta=HUBER_BETA)
+        loss, pred = spotq_loss(out, action.row, action.col, label, mask)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()

@@ -1,10 +1,13 @@
 # python -m ssr.finetune fold=<task|all> profile=<profile> [seed=k] [train=all|head] [key=value ...]
 # Fine-tunes the fold's three base policies on its demos (good_robot.md §6 "Optional fine-tuning").
-# Always a Hydra multirun (no -m needed): one job per (fold, seed); seed=0,1,2 sweeps seeds.
+# Always a Hydra multirun (no -m needed) on the project's sweeper (ssr/sweeper.py): one job per
+# (fold, seed); fold=all / fold=row,stack / fold=glob(*) and seed=0,1,2 sweep; every job is checked
+# before any starts and a failed job does not stop the others. --cfg job prints one job's config.
 defaults:
   - finetune_schema
   - profile: cpu
   - fold: stack             # conf/fold/: the held-out test task whose demos are used, or "all"
+  - override hydra/sweeper: ssr
   - _self_
 
 seed: 0                     # base checkpoints spotq-<base>-s<seed>.pt -> spotq-<base>-ft-<fold>-s<seed>.pt
@@ -30,8 +33,25 @@ force: false                # re-train even when a matching fine-tuned checkpoin
 
 hydra:
   mode: MULTIRUN
+  sweeper:
+    app: ssr.finetune:APP   # fine-tuning's hooks for ssr/sweeper.py (checks, labels, the Ctrl-C line)
   job:
     chdir: false
   sweep:
     dir: runs/finetune/.hydra/${now:%Y%m%d-%H%M%S}
     subdir: ${profile.name}/${fold}/s${seed}
+  help:
+    app_name: ssr.finetune
+    header: "ssr.finetune: fine-tune a fold's three base SPOT-Q policies on its demos (ssr_ccd_ft)."
+    footer: "Writes <out or checkpoint_dir>/<profile>/spotq-<base>-ft-<fold>-s<seed>.pt (-fthead- for train=head). Docs: README.md (Usage)."
+    template: |-
+      ${hydra.help.header}
+
+      Choices (each sweeps: a,b  glob(*)  choice(a,b); fold also takes all):
+        fold=${ssr_choices:fold}
+        profile=${ssr_choices:profile}
+        hydra/launcher=basic,joblib,submitit_local,submitit_slurm,${ssr_choices:hydra/launcher}
+
+      Keys (key=value; profile.spotq.trunk_width=8 style overrides reach into the profile):
+      $CONFIG
+      ${hydra.help.footer}

@@ -24,6 +24,8 @@ view: null             # live: stream every finished trial to a Rerun viewer (ss
 
 hydra:
   mode: MULTIRUN
+  sweeper:
+    app: ssr.sweep:APP   # the sweep's hooks for ssr/sweeper.py: its checks, the closing table, the Ctrl-C line
   job:
     chdir: false
   sweep:

@@ -5,11 +5,14 @@
     python -m ssr.finetune fold=all hydra/launcher=slurm hydra.launcher.partition=P
     python -m ssr.finetune fold=row train=head                   # ablation: head-only fine-tuning
 
-A Hydra multirun (no ``-m``): each job is one (fold, seed). For each base policy b of
+A Hydra multirun (no ``-m``) on the project's sweeper (``ssr.sweeper``: ``fold=all``, every job
+checked before any starts, a failed job listed at the end without stopping the others, a
+one-line Ctrl-C with the resume command): each job is one (fold, seed). For each base policy b of
 ``ssr.methods.other_tasks(fold)`` it loads ``checkpoints/<profile>/spotq-<b>-s<seed>.pt``, the
 fold's demo files (never a test scene) and runs the recipe of ``ssr.spotq.finetune`` (keys of
 ``conf/finetune.yaml``), writing ``<out>/<profile>/spotq-<b>-ft-<fold>-s<seed>.pt`` and its sidecar.
-A re-run skips a checkpoint whose sidecar matches the base checkpoint, demos and recipe.
+A re-run skips a checkpoint whose sidecar matches the base checkpoint, demos and recipe. Each
+finished base policy prints one JSON line.
 """
 from __future__ import annotations
 
@@ -17,14 +20,15 @@ import json
 import sys
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Sequence
 
 import hydra
 from hydra.core.config_store import ConfigStore
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from ssr.config import Profile, check_task, validate_profile
+from ssr.config import CONF_DIR, TASKS, Profile, validate_profile
 from ssr.spotq.finetune import FinetuneRecipe
+from ssr.sweeper import App, BadInput, JobFailed, typed
 
 
 @dataclass
@@ -108,8 +112,45 @@ def _rel(p: Path) -> str:
     return str(p.relative_to(REPO)) if p.is_relative_to(REPO) else str(p)
 
 
+def check(job: FinetuneJobCfg) -> FinetuneJobCfg:
+    """The checks of one (fold, seed) job; BadInput names what is wrong."""
+    if job.fold == "all":
+        raise BadInput("fold=all reached a job: run it through `python -m ssr.finetune` (its sweeper expands all)")
+    if job.fold not in TASKS:
+        raise BadInput(f"unknown fold {job.fold!r}; valid: {', '.join(TASKS)}, all")
+    try:
+        validate_profile(job.profile)
+    except ValueError as e:
+        raise BadInput(f"profile.{e}") from None
+    try:
+        _recipe(job).validate()
+    except ValueError as e:
+        raise BadInput(str(e)) from None
+    if job.seed < 0:
+        raise BadInput(f"seed={job.seed}: training seeds are >= 0")
+    if job.threads < 0:
+        raise BadInput(f"threads={job.threads}: give 1 or more torch threads per job, or 0 for auto")
+    return job
+
+
+def resolve(cfg: DictConfig) -> FinetuneJobCfg:
+    """One composed job config, typed (FinetuneJobCfg) and checked; BadInput names what is wrong."""
+    return check(typed(cfg, FinetuneJobCfg, "python -m ssr.finetune"))
+
+
+def _recipe(job: FinetuneJobCfg) -> FinetuneRecipe:
+    return FinetuneRecipe(**{f.name: getattr(job, f.name) for f in fields(FinetuneRecipe)})
+
+
+def _out_dir(job: FinetuneJobCfg) -> Path:
+    from ssr.checkpoints import REPO
+
+    return REPO / (job.out or job.checkpoint_dir)
+
+
 def run_job(cfg: DictConfig | FinetuneJobCfg) -> list[dict]:
-    """One (fold, seed): fine-tune the fold's three base policies; returns their sidecars."""
+    """One (fold, seed): fine-tune the fold's three base policies; returns their sidecars. Raises
+    BadInput or JobFailed (a missing base checkpoint or demo), one line each."""
     import torch
 
     from ssr.checkpoints import REPO, CheckpointError
@@ -117,57 +158,57 @@ def run_job(cfg: DictConfig | FinetuneJobCfg) -> list[dict]:
     from ssr.methods import other_tasks
     from ssr.sweep import job_threads
 
-    job = cfg if isinstance(cfg, FinetuneJobCfg) else OmegaConf.to_object(cfg)
-    recipe = FinetuneRecipe(**{f.name: getattr(job, f.name) for f in fields(FinetuneRecipe)})
-    try:
-        check_task(job.fold)
-        validate_profile(job.profile)
-        recipe.validate()
-    except ValueError as e:
-        raise SystemExit(f"error: {e}") from None
+    job = check(cfg) if isinstance(cfg, FinetuneJobCfg) else resolve(cfg)
+    recipe = _recipe(job).validate()
     torch.set_num_threads(job_threads(int(job.threads)))
     ckpt, demos = REPO / job.checkpoint_dir, REPO / job.demo_dir
-    out = REPO / job.out if job.out else ckpt
     metas = []
     for base in other_tasks(job.fold):
         try:
-            meta = finetune_base(base, job.fold, job.profile, job.seed, recipe, ckpt, out, demos, job.device,
+            meta = finetune_base(base, job.fold, job.profile, job.seed, recipe, ckpt, _out_dir(job), demos, job.device,
                                  job.force, job.progress_bar)
         except (CheckpointError, DemoError) as e:
-            raise SystemExit(f"error: cannot fine-tune {base} on {job.fold}: {e}") from None
+            raise JobFailed(f"cannot fine-tune {base} on {job.fold}: {e}") from None
         print(json.dumps({k: meta.get(k) for k in ("task", "fold", "seed", "train", "steps", "kept_step", "kept_loss",
                                                    "wall_time_s", "sha256")}), flush=True)
         metas.append(meta)
     return metas
 
 
-@hydra.main(config_path="../conf", config_name="finetune", version_base="1.3")
+# ------------------------------------------------------------------------ the sweeper's hooks
+
+
+def _label(cfg: DictConfig) -> str:
+    return f"{cfg.fold}/s{cfg.seed}" + ("" if str(cfg.train) == "all" else f" train={cfg.train}")
+
+
+def _interrupted(jobs: Sequence[FinetuneJobCfg], t0: float) -> str:
+    """How many fine-tuned checkpoints were written since t0, and where."""
+    dirs = list(dict.fromkeys(_out_dir(j) / j.profile.name for j in jobs))
+    n = sum(sum(p.stat().st_mtime >= t0 for p in d.glob("spotq-*-ft*-*-s*.pt")) for d in dirs if d.is_dir())
+    return (f"{n} fine-tuned checkpoint(s) finished in this run and are kept in {', '.join(map(str, dirs))} "
+            "(the base policy in flight is redone)")
+
+
+APP = App(prog="python -m ssr.finetune", config_name="finetune", groups=("fold", "profile"),
+          expands=("fold",), check=resolve, label=_label, summary=lambda results: None, interrupted=_interrupted)
+
+
+@hydra.main(config_path=str(CONF_DIR), config_name="finetune", version_base="1.3")
 def main(cfg: DictConfig) -> list[dict]:
     return run_job(cfg)
 
 
-def expand_folds(argv: list[str]) -> list[str]:
-    """``fold=all`` -> one job per task. (The sweep's Hydra sweeper does this for the sweep; this
-    app still rewrites its own command line until it uses that sweeper.)"""
-    from ssr.config import TASKS
+def cli() -> None:
+    """Entry point (``python -m ssr.finetune``): names and keys are checked first (one line, exit 2),
+    then Hydra runs with the command line as given."""
+    from ssr.sweeper import check_command_line
 
-    out = []
-    for arg in argv:
-        key, _, value = arg.partition("=")
-        if key == "fold":
-            folds = list(TASKS) if value == "all" else value.split(",")
-            bad = [f for f in folds if f not in TASKS]
-            if bad:
-                raise SystemExit(f"error: unknown fold {bad[0]!r}; valid: {', '.join(TASKS)}, all")
-            arg = "fold=" + ",".join(folds)
-        out.append(arg)
-    return out
+    check_command_line(sys.argv[1:], APP)
+    main()
 
 
 if __name__ == "__main__":
-    try:
-        sys.argv = [sys.argv[0]] + expand_folds(sys.argv[1:])
-    except SystemExit as e:
-        print(e, file=sys.stderr)
-        sys.exit(2)
-    main()
+    from ssr.finetune import cli as _cli  # run as the module ssr.finetune, not __main__ (one copy of the schema)
+
+    _cli()

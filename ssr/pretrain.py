@@ -1,63 +1,180 @@
-"""Pretrain SPOT-Q policies (RLBD step I): ``python -m ssr.pretrain task=stack profile=cpu``.
+"""Pretrain SPOT-Q policies (RLBD step I), as a Hydra multirun (no ``-m`` needed).
 
-Arguments are ``key=value``: the keys of ``conf/pretrain.yaml`` (task, profile, run_dir,
-checkpoint_dir, device, progress_bar) and profile overrides with their section prefix
-(``spotq.train_actions=2000``, ``world.heightmap_px=48``). ``task=all`` trains the four tasks
-one after another. Re-running the same command resumes an interrupted run; a finished one is
-not retrained.
+    python -m ssr.pretrain task=stack profile=cpu seed=0              # or: ssr-pretrain ...
+    python -m ssr.pretrain task=all seed=0,1,2 hydra/launcher=joblib hydra.launcher.n_jobs=2
+    python -m ssr.pretrain task=all hydra/launcher=slurm hydra.launcher.partition=P
+    python -m ssr.pretrain task=row profile=smoke profile.spotq.train_actions=2000
+    python -m ssr.pretrain --cfg job task=row                         # one job's config; --help
+
+Each job is one (task, seed): ``SpotQTrainer`` trains it with resume state and learning curves
+in ``<run_dir>/<profile>/<task>/s<seed>/`` and ships ``<checkpoint_dir>/<profile>/spotq-<task>-s<seed>.pt``
+with its sidecar (``ssr.spotq.trainer``; both paths relative to the repository root unless
+absolute). ``task`` is the config group conf/task/ (``task=row,stack``, ``task=glob(*stack)``,
+``task=choice(row,unstack)``, ``task=all``: the four tasks) and ``seed`` sweeps like the sweep's
+``policy_seed`` (``seed=0,1,2``, ``seed=range(3)``). Profile keys are overridden as
+``profile.<section>.<key>=value`` and checked against the typed schema (``ssr.config``).
+
+The project's sweeper (``ssr.sweeper``) checks every job before any starts (one line, exit 2),
+keeps going when a job fails and lists the failures at the end (exit 1), and turns Ctrl-C into
+one line with the resume command. Re-running the same command resumes each interrupted run from
+its last resume state; a finished run is not retrained. Each finished job prints one JSON line
+(task, profile, seed, actions, train_steps, success_rate, success_rate_n, wall_time_s, sha256).
 """
 from __future__ import annotations
 
 import json
 import sys
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Optional, Sequence
 
-from omegaconf import OmegaConf
+import hydra
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig
 
-from ssr.checkpoints import REPO
-from ssr.config import CONF_DIR, TASKS, check_task, load_profile
-from ssr.spotq.trainer import pretrain
+from ssr.config import CONF_DIR, TASKS, Profile, validate_profile
+from ssr.provenance import REPO
+from ssr.sweeper import App, BadInput, JobFailed, typed, writable_dir
+from ssr.world.tasks import TASK_INFO, TaskCfg
 
-PROFILE_SECTIONS = ("world", "spotq", "transporter", "eval")
+PROG = "python -m ssr.pretrain"
+SUMMARY_KEYS = ("task", "profile", "seed", "actions", "train_steps", "success_rate", "success_rate_n", "wall_time_s",
+                "sha256")
+DEVICES = ("auto", "cpu", "cuda")
 
 
-def parse_args(argv: list[str]) -> tuple[dict, dict]:
-    """``key=value`` strings -> (run options from conf/pretrain.yaml, profile overrides)."""
-    bad = [a for a in argv if "=" not in a]
-    if bad:
-        raise SystemExit(f"arguments must be key=value; got {bad}. Example: python -m ssr.pretrain task=stack profile=cpu")
-    profile_args = [a for a in argv if a.split("=", 1)[0].split(".")[0] in PROFILE_SECTIONS]
-    run_args = [a for a in argv if a not in profile_args]
-    base = OmegaConf.load(CONF_DIR / "pretrain.yaml")
-    OmegaConf.set_struct(base, True)
+@dataclass
+class PretrainCfg:
+    task: TaskCfg = field(default_factory=TaskCfg)
+    profile: Profile = field(default_factory=Profile)
+    seed: int = 0
+    run_dir: str = "runs/pretrain"
+    checkpoint_dir: str = "checkpoints"
+    device: str = "auto"
+    threads: Optional[int] = None
+    progress_bar: bool = True
+
+
+ConfigStore.instance().store(name="pretrain_schema", node=PretrainCfg)
+
+
+@dataclass
+class PretrainJob:
+    """One (task, seed) run, checked (:func:`resolve`). Paths are absolute."""
+
+    task: str
+    seed: int
+    profile: Profile
+    run_dir: Path           # <run_dir>/<profile>/<task>/s<seed>: resume.pt, learning_curve.csv/png
+    checkpoint_dir: Path    # root of the shipped checkpoints: <checkpoint_dir>/<profile>/spotq-<task>-s<seed>.pt
+    device: str
+    threads: Optional[int]  # None: profile.spotq.threads; 0: auto (ssr.sweep.job_threads)
+    progress_bar: bool
+
+    @property
+    def label(self) -> str:
+        return f"{self.task}/s{self.seed}"
+
+    @property
+    def checkpoint(self) -> Path:
+        from ssr.spotq.policy import checkpoint_path
+
+        return checkpoint_path(self.task, self.profile.name, self.checkpoint_dir, self.seed)
+
+
+def resolve(cfg: DictConfig) -> PretrainJob:
+    """Check one job's composed config and return it typed; BadInput names what is wrong."""
+    c: PretrainCfg = typed(cfg, PretrainCfg, PROG)
+    task = c.task.name
+    if task == "all":
+        raise BadInput(f"task=all reached a job: run it through `{PROG}` (its sweeper expands all)")
+    if task not in TASKS:
+        raise BadInput(f"unknown task {task!r}; valid: {', '.join(TASKS)}, all")
+    info = TASK_INFO[task]
+    for key in ("ideal_actions", "place_dilation_m"):
+        if getattr(c.task, key) != getattr(info, key):
+            raise BadInput(f"task.{key}={getattr(c.task, key)}: task metadata comes from conf/task/{task}.yaml, "
+                           "which every app reads (masks, scores); change it there, not on the command line")
     try:
-        opts = OmegaConf.to_container(OmegaConf.merge(base, OmegaConf.from_dotlist(run_args)))
-    except Exception as e:  # omegaconf raises ConfigKeyError and friends
-        valid = ", ".join(list(base.keys()) + [f"{s}.*" for s in PROFILE_SECTIONS])
-        raise SystemExit(f"bad argument: {str(e).splitlines()[0]}; valid keys: {valid}") from None
-    return opts, OmegaConf.to_container(OmegaConf.from_dotlist(profile_args))
+        validate_profile(c.profile)
+    except ValueError as e:
+        raise BadInput(f"profile.{e}") from None
+    if c.profile.spotq.optimizer not in ("sgd", "adam"):
+        raise BadInput(f"profile.spotq.optimizer={c.profile.spotq.optimizer!r}; valid: sgd, adam")
+    if c.seed < 0:
+        raise BadInput(f"seed={c.seed}: training seeds are >= 0")
+    if c.device not in DEVICES and not c.device.startswith("cuda:"):
+        raise BadInput(f"device={c.device!r}; valid: {', '.join(DEVICES)}, cuda:N")
+    if c.threads is not None and c.threads < 0:
+        raise BadInput(f"threads={c.threads}: give 1 or more torch threads per job, 0 for auto, or null for "
+                       "profile.spotq.threads")
+    if c.profile.spotq.threads < 0:
+        raise BadInput(f"profile.spotq.threads={c.profile.spotq.threads}: give 1 or more, or 0 for auto")
+    run_root, ckpt = REPO / c.run_dir, REPO / c.checkpoint_dir
+    writable_dir(run_root, "run_dir", "resume state and learning curves")
+    writable_dir(ckpt, "checkpoint_dir", "the shipped checkpoints")
+    return PretrainJob(task, int(c.seed), c.profile, run_root / c.profile.name / task / f"s{int(c.seed)}", ckpt,
+                       c.device, c.threads, bool(c.progress_bar))
 
 
-def main(argv: list[str] | None = None) -> list[dict]:
-    opts, overrides = parse_args(sys.argv[1:] if argv is None else argv)
-    tasks = list(TASKS) if opts["task"] == "all" else [opts["task"]]
+def run_job(cfg: DictConfig) -> dict:
+    """Train (or resume, or find finished) one (task, seed) and print its JSON line; returns the
+    shipped checkpoint's sidecar. Raises BadInput or JobFailed (one line each)."""
+    job = resolve(cfg)
+    from ssr.checkpoints import CheckpointError
+    from ssr.spotq.trainer import ResumeError, pretrain
+    from ssr.sweep import job_threads
+
+    threads = job_threads(job.threads if job.threads is not None else job.profile.spotq.threads)
+    profile = replace(job.profile, spotq=replace(job.profile.spotq, threads=threads))  # the trainer sets it
     try:
-        for t in tasks:
-            check_task(t)
-        profile = load_profile(opts["profile"], overrides)
-    except Exception as e:  # unknown task/profile, or a misspelt or mistyped profile override
-        msg = str(e).splitlines()[0]
-        raise SystemExit(msg + (" (or task=all)" if msg.startswith("unknown task") else "")) from None
-    results = []
-    for task in tasks:
-        meta = pretrain(task, profile, run_dir=Path(REPO / opts["run_dir"]) / profile.name / task / f"s{int(opts['seed'])}",
-                        checkpoint_dir=REPO / opts["checkpoint_dir"], device=opts["device"],
-                        progress_bar=bool(opts["progress_bar"]), seed=int(opts["seed"]))
-        print(json.dumps({k: meta.get(k) for k in ("task", "profile", "seed", "actions", "train_steps", "success_rate",
-                                                   "success_rate_n", "wall_time_s", "sha256")}))
-        results.append(meta)
-    return results
+        meta = pretrain(job.task, profile, run_dir=job.run_dir, checkpoint_dir=job.checkpoint_dir, device=job.device,
+                        progress_bar=job.progress_bar, seed=job.seed)
+    except (ResumeError, CheckpointError) as e:
+        raise JobFailed(str(e).splitlines()[0]) from None
+    print(json.dumps({k: meta.get(k) for k in SUMMARY_KEYS}), flush=True)
+    return meta
+
+
+# ------------------------------------------------------------------------ the sweeper's hooks
+
+
+def _label(cfg: DictConfig) -> str:
+    return f"{cfg.task.name}/s{cfg.seed}"
+
+
+def _interrupted(jobs: Sequence[PretrainJob], t0: float) -> str:
+    """How many runs shipped their checkpoint or saved their resume state since t0, and where."""
+    def since(p: Path) -> bool:
+        return p.exists() and p.stat().st_mtime >= t0
+
+    done = [j for j in jobs if since(j.checkpoint)]
+    saved = [j for j in jobs if j not in done and since(j.run_dir / "resume.pt")]
+    roots = ", ".join(dict.fromkeys(str(j.run_dir.parent.parent) for j in jobs))
+    every = sorted({f"{j.profile.spotq.checkpoint_every_s:g}" for j in jobs})
+    return (f"{len(done)} of {len(jobs)} run(s) finished and {len(saved)} more saved their resume state in this run "
+            f"({roots}); a run's actions since its last save (every {'/'.join(every)} s) are redone")
+
+
+APP = App(prog=PROG, script="ssr-pretrain", config_name="pretrain", groups=("task", "profile"), expands=("task",),
+          check=resolve, label=_label, summary=lambda results: None, interrupted=_interrupted)
+
+
+@hydra.main(config_path=str(CONF_DIR), config_name="pretrain", version_base="1.3")
+def main(cfg: DictConfig) -> dict:
+    return run_job(cfg)
+
+
+def cli() -> None:
+    """Entry point (``python -m ssr.pretrain``, ``ssr-pretrain``): names and keys are checked first
+    (one line, exit 2), then Hydra runs with the command line as given."""
+    from ssr.sweeper import check_command_line
+
+    check_command_line(sys.argv[1:], APP)
+    main()
 
 
 if __name__ == "__main__":
-    main()
+    from ssr.pretrain import cli as _cli  # run as the module ssr.pretrain, not __main__ (one copy of the schema)
+
+    _cli()

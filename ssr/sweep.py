@@ -19,17 +19,16 @@ from __future__ import annotations
 import functools
 import os
 import sys
-import tempfile
-import typing
-from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Optional, Sequence
 
 import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 from ssr.config import CONF_DIR, TASKS, EnvCfg, Profile, validate_profile
+from ssr.sweeper import App, BadInput, JobFailed, choices, typed, writable_dir  # noqa: F401 (re-exported)
 
 SEED_RANGES = ("seed_base", "val_seed_base", "demo_seed_base")
 
@@ -60,32 +59,6 @@ class SweepCfg:
 ConfigStore.instance().store(name="sweep_schema", node=SweepCfg)
 
 
-def choices(group: str) -> list[str]:
-    """The options of a config group: fold in task order, method in registry order, else sorted."""
-    names = sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml"))
-    if group == "fold":
-        return [t for t in TASKS if t in names]
-    if group == "method":
-        from ssr.methods import METHODS
-
-        return [m for m in METHODS if m in names]
-    return names
-
-
-if not OmegaConf.has_resolver("ssr_choices"):  # for the --help template in conf/sweep.yaml
-    OmegaConf.register_new_resolver("ssr_choices", lambda g: ",".join(choices(g) + (["all"] if g in ("method", "fold")
-                                                                                     else [])))
-
-
-class BadInput(ValueError):
-    """A sweep argument that cannot work: one line on stderr, exit 2, before any job starts."""
-
-
-class JobFailed(RuntimeError):
-    """A job that could not finish (missing checkpoint, records made with other inputs ...); the
-    sweep lists it at the end and the other jobs still run."""
-
-
 @dataclass
 class Job:
     """One (method, fold, policy_seed) job, checked (:func:`resolve`)."""
@@ -112,32 +85,9 @@ class Job:
 # ------------------------------------------------------------------------------------ checks
 
 
-def _extra_keys(node: Any, schema: type, prefix: str = "") -> list[str]:
-    """Keys of ``node`` that the dataclass ``schema`` lacks (``+foo=1`` adds them past struct mode)."""
-    hints = typing.get_type_hints(schema)
-    names = {f.name for f in fields(schema)}
-    out = []
-    for key in node:
-        if key == "hydra" and not prefix:
-            continue
-        if key not in names:
-            out.append(prefix + str(key))
-        elif is_dataclass(hints.get(key)) and isinstance(node[key], DictConfig):
-            out += _extra_keys(node[key], hints[key], f"{prefix}{key}.")
-    return out
-
-
 def check_out(out: Path) -> None:
     """``out`` is (or can be made) a folder this process can write; BadInput otherwise."""
-    if out.exists() and not out.is_dir():
-        raise BadInput(f"out={out} is a file, not a folder; give a folder for the records")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=out)
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as e:
-        raise BadInput(f"out={out} cannot be written ({e.strerror or e}); give a folder you can write to") from None
+    writable_dir(out, "out", "the records")
 
 
 def _check_seed_ranges(profile: Profile) -> None:
@@ -165,14 +115,7 @@ def resolve(cfg: DictConfig) -> Job:
     from ssr.methods import METHODS
     from ssr.trial import MAX_TRIALS
 
-    extra = _extra_keys(cfg, SweepCfg)
-    if extra:
-        raise BadInput(f"unknown key(s) {', '.join(extra)}; see `python -m ssr.sweep --help` for the keys")
-    plain = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
-    try:
-        schema: SweepCfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(SweepCfg), plain))
-    except Exception as e:  # omegaconf validation errors
-        raise BadInput(str(e).splitlines()[0]) from None
+    schema: SweepCfg = typed(cfg, SweepCfg, "python -m ssr.sweep")
     method, fold = schema.method.name, schema.fold
     if method == "all" or fold == "all":
         raise BadInput("method=all / fold=all reached a job: run it through `python -m ssr.sweep` (its sweeper expands all)")
@@ -388,17 +331,64 @@ def _point_latest(out: Path) -> None:
     os.replace(tmp, latest)  # atomic, so parallel jobs cannot collide
 
 
+# ------------------------------------------------------------------------ the sweeper's hooks
+
+
+def _label(cfg: DictConfig) -> str:
+    return f"{cfg.method.name}/{cfg.fold}/s{cfg.policy_seed}" + ("" if cfg.env.name == "sim" else f"/{cfg.env.name}")
+
+
+def summary_table(results: Sequence[dict]) -> str:
+    """Method x fold: ``successes/complete [lo, hi]`` with 95% Wilson intervals; a row per method,
+    policy seed (when more than one) and env (when not sim)."""
+    from tabulate import tabulate
+
+    from analysis.metrics import wilson_interval
+
+    results = [r for r in results if isinstance(r, dict)]
+    if not results:
+        return ""
+    seeds = {r["policy_seed"] for r in results}
+    cells: dict[str, dict[str, str]] = {}
+    for r in results:
+        row = r["method"] + (f" s{r['policy_seed']}" if len(seeds) > 1 else "") + ("" if r["env"] == "sim" else f" {r['env']}")
+        k, n = r["successes"], r["complete"]
+        text = f"{k}/{n}" + (" [{:.2f}, {:.2f}]".format(*wilson_interval(k, n)) if n else "")
+        if n < r["trials"]:
+            text += f" ({r['trials'] - n} not complete)"
+        cells.setdefault(row, {})[r["fold"]] = text
+    folds = [f for f in TASKS if any(f in c for c in cells.values())]
+    table = [[row] + [c.get(f, "") for f in folds] for row, c in cells.items()]
+    outs = sorted({r["out"] for r in results})
+    title = f"successes / complete trials [95% Wilson interval] in {', '.join(outs)}"
+    return title + "\n" + tabulate(table, headers=["method"] + folds, tablefmt="simple")
+
+
+def _interrupted(jobs: Sequence[Job], t0: float) -> str:
+    """How many trials finished since t0 (records written) and where they are."""
+    from ssr.runs import record_files
+
+    outs = list(dict.fromkeys(j.out for j in jobs))
+    n = sum(sum(p.stat().st_mtime >= t0 for p in record_files(out)) for out in outs if out.is_dir())
+    return (f"{n} trial(s) finished in this run and are kept in {', '.join(map(str, outs))} "
+            "(a trial in flight is redone)")
+
+
+APP = App(prog="python -m ssr.sweep", script="ssr-sweep", config_name="sweep", groups=("method", "fold", "profile", "env"),
+          expands=("method", "fold"), check=resolve, label=_label, summary=summary_table, interrupted=_interrupted)
+
+
 @hydra.main(config_path=str(CONF_DIR), config_name="sweep", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
     return run_job(cfg)
 
 
 def cli() -> None:
-    """Entry point (``python -m ssr.sweep``, ``ssr-sweep``): names are checked first (one line,
-    exit 2), then Hydra runs with the command line as given."""
+    """Entry point (``python -m ssr.sweep``, ``ssr-sweep``): names and keys are checked first (one
+    line, exit 2), then Hydra runs with the command line as given."""
     from ssr.sweeper import check_command_line
 
-    check_command_line(sys.argv[1:])
+    check_command_line(sys.argv[1:], APP)
     main()
 
 

@@ -231,6 +231,7 @@ def test_video_and_live_view_hooks(tmp_path, monkeypatch):
 
 
 def test_unknown_names_list_the_valid_ones(capsys):
+    from ssr.sweep import APP
     from ssr.sweeper import check_command_line
 
     for argv, want in ((["method=ssr_cc", "fold=all"], "unknown method 'ssr_cc'; valid: ssr_ccd, ssr_l2cd"),
@@ -240,10 +241,10 @@ def test_unknown_names_list_the_valid_ones(capsys):
                        (["--cfg", "job", "method=oracle,nope"], "unknown method 'nope'"),
                        (["fold=range(2)"], "not a range")):
         with pytest.raises(SystemExit) as e:
-            check_command_line(argv)
+            check_command_line(argv, APP)
         err = capsys.readouterr().err
         assert e.value.code == 2 and want in err and len(err.splitlines()) == 1, err
-    check_command_line(["method=all", "fold=glob(*)", "env=choice(sim,shifted)", "policy_seed=0,1"])
+    check_command_line(["method=all", "fold=glob(*)", "env=choice(sim,shifted)", "policy_seed=0,1"], APP)
 
 
 def test_hydra_syntax_expands_to_jobs():

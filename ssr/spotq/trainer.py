@@ -76,6 +76,10 @@ CURVE_FIELDS = ("trial", "seed", "actions", "trial_actions", "success", "end_rea
 RANDOM_WHEN_EXPLORING = 0.5       # original: an exploring step is a random unmasked action half the time
 
 
+class ResumeError(RuntimeError):
+    """A resume file that cannot be continued (unreadable, another task or seed, another config)."""
+
+
 def epsilon(t: int, decay: float) -> float:
     """Exploration probability after t actions: max(0.5 * decay^t, 0.01)."""
     return max(EPS_START * decay ** t, EPS_MIN)
@@ -481,7 +485,7 @@ class SpotQTrainer:
         try:
             state = torch.load(self.resume_path, map_location="cpu", weights_only=True)
         except Exception as e:  # corrupt zip / pickle
-            raise RuntimeError(f"resume file {self.resume_path} is unreadable ({type(e).__name__}: {e}); "
+            raise ResumeError(f"resume file {self.resume_path} is unreadable ({type(e).__name__}: {e}); "
                                "delete it to train from scratch") from e
         self._check_compatible(state)
         self.net.load_state_dict(state["net"])
@@ -508,7 +512,7 @@ class SpotQTrainer:
     def _check_compatible(self, state: dict) -> None:
         if state.get("format") != RESUME_FORMAT or state.get("task") != self.task \
                 or int(state.get("seed", 0)) != self.seed:
-            raise RuntimeError(f"{self.resume_path} is not a resume file of task {self.task} seed {self.seed}; delete it or use another run_dir")
+            raise ResumeError(f"{self.resume_path} is not a resume file of task {self.task} seed {self.seed}; delete it or use another run_dir")
         old, new = state["config"], asdict(self.profile)
         diffs = []
         for section, value in new.items():
@@ -521,7 +525,7 @@ class SpotQTrainer:
                 if k not in allowed and old.get(section, {}).get(k) != v:
                     diffs.append(f"{section}.{k}: {old.get(section, {}).get(k)!r} -> {v!r}")
         if diffs:
-            raise RuntimeError(f"cannot resume {self.resume_path}: the config changed ({'; '.join(diffs)}). "
+            raise ResumeError(f"cannot resume {self.resume_path}: the config changed ({'; '.join(diffs)}). "
                                f"Delete {self.run_dir} to start over, or restore the old values.")
 
 

@@ -61,7 +61,7 @@ class TaskInfo:
 
 
 @dataclass
-class _TaskSchema:  # mutable twin of TaskInfo so OmegaConf can merge into it in struct mode
+class TaskCfg:  # mutable twin of TaskInfo so OmegaConf can merge into it in struct mode (and ssr.pretrain's task group)
     name: str = "???"
     ideal_actions: int = 6
     place_dilation_m: Optional[float] = None
@@ -73,7 +73,7 @@ def load_task_info(task: str) -> TaskInfo:
     path = CONF_DIR / "task" / f"{task}.yaml"
     if not path.exists():
         raise ValueError(f"missing task config {path}; every task in {TASKS} needs one")
-    base = OmegaConf.structured(_TaskSchema)
+    base = OmegaConf.structured(TaskCfg)
     OmegaConf.set_struct(base, True)
     raw = OmegaConf.to_container(OmegaConf.merge(base, OmegaConf.load(path)), throw_on_missing=True)
     info = TaskInfo(**raw)

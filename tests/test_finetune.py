@@ -184,3 +184,33 @@ def test_cli_and_smoke_sweep_of_ssr_ccd_ft(tmp_path):
     rows = [json.loads(x) for x in (runs / "index.jsonl").read_text().splitlines()]
     assert sorted((r["method"], r["fold"]) for r in rows) == [("ssr_ccd_ft", "unstack"), ("ssr_l2cd_ft", "unstack")]
     assert all(r["train_steps"] == 75 and r["annotated_actions"] == 12 for r in rows)
+
+
+def test_fold_all_and_seeds_expand_to_checked_jobs_with_the_same_paths(capsys):
+    """The sweeper's job list for fold=all seed=0,1,2, each job composed and checked as before launch."""
+    from hydra import compose, initialize_config_dir
+
+    from ssr.config import CONF_DIR, TASKS
+    from ssr.finetune import APP, _out_dir, resolve
+    from ssr.sweeper import BadInput, check_command_line, job_list
+
+    jobs = [j for batch in job_list(["fold=all", "seed=0,1,2", "profile=smoke"], APP) for j in batch]
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        checked = [resolve(compose("finetune", overrides=j)) for j in jobs]
+        assert compose("finetune", overrides=["fold=all"]).fold == "all"      # --cfg job shows it unexpanded
+        with pytest.raises(BadInput, match="steps=10 must be >= snapshot_every=25"):
+            resolve(compose("finetune", overrides=["fold=row", "steps=10"]))
+        with pytest.raises(BadInput, match="fold=all reached a job"):
+            resolve(compose("finetune", overrides=["fold=all"]))
+        assert _out_dir(resolve(compose("finetune", overrides=["out=elsewhere"]))) == REPO / "elsewhere"
+    assert [(j.fold, j.seed) for j in checked] == [(f, s) for f in TASKS for s in (0, 1, 2)]
+    assert {_out_dir(j) for j in checked} == {REPO / "checkpoints"}
+    assert ft.finetuned_path("stack", "row", "smoke", _out_dir(checked[5]), checked[5].seed) == \
+        REPO / "checkpoints" / "smoke" / "spotq-stack-ft-row-s2.pt"
+    for argv, want in ((["fold=stak"], "error: unknown fold 'stak'; valid: stack, row, unstack, vertical_square, all"),
+                       (["train=heads"], "Invalid value 'heads', expected one of [all, head]"),
+                       (["sed=1"], "Key 'sed' not in 'FinetuneJobCfg'")):
+        with pytest.raises(SystemExit) as e:
+            check_command_line(argv, APP)
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and want in err and len(err.splitlines()) == 1, err

@@ -1,20 +1,28 @@
-"""SPOT-Q training on the real world (smoke profile): shipping, kill-and-resume, CLI."""
+"""SPOT-Q training on the real world (smoke profile): the loss, shipping, kill-and-resume, the
+``python -m ssr.pretrain`` Hydra app (checks, job expansion, a failing job, re-runs)."""
 import csv
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 pytest.importorskip("pybullet")
 env = pytest.importorskip("ssr.world.env")
 
-from ssr.config import load_profile  # noqa: E402
-from ssr.pretrain import main as pretrain_main  # noqa: E402
-from ssr.pretrain import parse_args  # noqa: E402
+from ssr.config import CONF_DIR, load_profile  # noqa: E402
+from ssr.pretrain import APP, resolve, run_job  # noqa: E402
+from ssr.spotq.loss import spotq_loss  # noqa: E402
 from ssr.spotq.policy import load_spotq  # noqa: E402
+from ssr.sweeper import BadInput, check_command_line, job_list  # noqa: E402
 from ssr.spotq.trainer import SpotQTrainer, epsilon, train_seed, val_seeds  # noqa: E402
 
 torch.set_num_threads(1)
+REPO = Path(__file__).resolve().parent.parent
 
 
 class Killed(Exception):
@@ -109,21 +117,111 @@ def test_seeds_and_schedule():
     assert epsilon(1000, 0.9992) == pytest.approx(0.5 * 0.9992 ** 1000)
 
 
-def test_cli(tmp_path, capsys):
-    opts, over = parse_args(["task=unstack", "profile=smoke", "spotq.train_actions=3", "world.max_trial_actions=4"])
-    assert opts["task"] == "unstack" and over == {"spotq": {"train_actions": 3}, "world": {"max_trial_actions": 4}}
-    with pytest.raises(SystemExit, match="valid: stack, row, unstack, vertical_square"):
-        pretrain_main(["task=stak", "profile=smoke"])
-    with pytest.raises(SystemExit, match="valid: cpu, paper, smoke"):
-        pretrain_main(["task=stack", "profile=laptop"])
-    with pytest.raises(SystemExit, match="train_actons"):
-        pretrain_main(["task=stack", "profile=smoke", "spotq.train_actons=3"])
-    with pytest.raises(SystemExit, match="valid keys"):
-        pretrain_main(["tsk=stack"])
-    out = pretrain_main(["task=unstack", "profile=smoke", "spotq.train_actions=3", f"run_dir={tmp_path}/r",
-                         f"checkpoint_dir={tmp_path}/c", "progress_bar=false"])
-    assert out[0]["actions"] == 3 and (tmp_path / "c" / "smoke" / "spotq-unstack-s0.pt").exists()
-    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["task"] == "unstack"
+def test_loss_is_huber_at_the_action_plus_the_masked_argmax_term():
+    q = torch.zeros(4, 4)
+    q[1, 2], q[0, 0] = 3.0, 5.0                              # executed pixel (1, 2); unmasked argmax (0, 0)
+    q.requires_grad_(True)
+    allowed = np.ones((4, 4), bool)
+    masked = allowed.copy()
+    masked[0, 0] = False
+    loss, pred = spotq_loss(q, 1, 2, 0.5, masked)
+    assert pred.item() == 3.0 and loss.item() == 2.0 + 4.5  # Huber(3 - 0.5) = 2.5 - 0.5; Huber(5 - 0) = 4.5
+    loss.backward()
+    assert q.grad[1, 2] == 1.0 and q.grad[0, 0] == 1.0 and float(q.grad.abs().sum()) == 2.0
+    assert spotq_loss(q, 1, 2, 0.5, allowed)[0].item() == 2.0             # argmax allowed: no extra term
+    assert spotq_loss(q, 1, 2, 0.5, masked, masked_zero_term=False)[0].item() == 2.0
+    assert spotq_loss(q, 1, 2, 2.9, allowed)[0].item() == pytest.approx(0.5 * 0.1 ** 2, rel=1e-5)  # quadratic in 1
+
+
+def compose(*overrides):
+    from hydra import compose as hydra_compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return hydra_compose("pretrain", overrides=list(overrides))
+
+
+@pytest.mark.parametrize("argv,want", [
+    (["task=stak"], "error: unknown task 'stak'; valid: stack, row, unstack, vertical_square, all"),
+    (["task=glob(x*)"], "error: task=glob(x*) matches no task"),
+    (["profile=laptop"], "error: unknown profile 'laptop'; valid: cpu, paper, smoke"),
+    (["profile=smoke", "profile.spotq.train_actons=3"], "Key 'train_actons' not in 'SpotQCfg'"),
+    (["spotq.train_actions=3"], "error: Could not override 'spotq.train_actions': Key 'spotq' not in 'PretrainCfg'"),
+    (["tsk=stack"], "Key 'tsk' not in 'PretrainCfg'; see `python -m ssr.pretrain --help`"),
+    (["seed=x"], "Value 'x' of type 'str' could not be converted to Integer"),
+])
+def test_cli_names_and_keys_are_checked_in_one_line(capsys, argv, want):
+    with pytest.raises(SystemExit) as e:
+        check_command_line(argv, APP)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and want in err and len(err.splitlines()) == 1, err
+
+
+@pytest.mark.parametrize("override,want", [
+    ("+foo=1", "unknown key(s) foo; see `python -m ssr.pretrain --help` for the keys"),
+    ("seed=-1", "seed=-1: training seeds are >= 0"),
+    ("profile.world.heightmap_px=12", "profile.world.heightmap_px=12: must be a multiple of 8 and >= 16"),
+    ("profile.spotq.optimizer=rmsprop", "profile.spotq.optimizer='rmsprop'; valid: sgd, adam"),
+    ("task.place_dilation_m=0.1", "task.place_dilation_m=0.1: task metadata comes from conf/task/stack.yaml"),
+    ("device=tpu", "device='tpu'; valid: auto, cpu, cuda, cuda:N"),
+    ("threads=-2", "threads=-2: give 1 or more torch threads per job"),
+    ("run_dir={file}", "run_dir={file} is a file, not a folder"),
+])
+def test_bad_values_are_named_before_any_job_starts(tmp_path, override, want):
+    file = tmp_path / "afile"
+    file.write_text("")
+    with pytest.raises(BadInput) as e:
+        resolve(compose("profile=smoke", f"checkpoint_dir={tmp_path}/c", f"run_dir={tmp_path}/r",
+                        override.format(file=file)))
+    assert want.format(file=file) in str(e.value) and "\n" not in str(e.value)
+
+
+def test_task_all_and_seeds_expand_to_jobs_with_their_own_run_dirs(tmp_path):
+    def jobs(*args):
+        return [j for batch in job_list([*args, "profile=smoke", f"run_dir={tmp_path}/r",
+                                         f"checkpoint_dir={tmp_path}/c"], APP) for j in batch]
+
+    checked = [resolve(compose(*j)) for j in jobs("task=all", "seed=0,1")]
+    assert [(j.task, j.seed) for j in checked] == [(t, s) for t in ("stack", "row", "unstack", "vertical_square")
+                                                   for s in (0, 1)]
+    assert [j.run_dir.relative_to(tmp_path).as_posix() for j in checked[:2]] == ["r/smoke/stack/s0", "r/smoke/stack/s1"]
+    assert len({j.run_dir for j in checked}) == len({j.checkpoint for j in checked}) == 8
+    assert checked[1].checkpoint == tmp_path / "c" / "smoke" / "spotq-stack-s1.pt"
+    assert [j[0] for j in jobs("task=row,all,row")] == ["task=row", "task=stack", "task=unstack", "task=vertical_square"]
+    assert [j[0] for j in jobs("task=glob(*stack)")] == ["task=stack", "task=unstack"]
+    assert [j[:2] for j in jobs("task=choice(unstack,row)", "seed=range(2)")] == [
+        ["task=unstack", "seed=0"], ["task=unstack", "seed=1"], ["task=row", "seed=0"], ["task=row", "seed=1"]]
+    assert compose("task=all").task.name == "all"                 # --cfg job task=all shows it unexpanded
+    with pytest.raises(BadInput, match="task=all reached a job"):
+        resolve(compose("task=all", "profile=smoke", f"run_dir={tmp_path}/r", f"checkpoint_dir={tmp_path}/c"))
+    proc = subprocess.run([sys.executable, "-m", "ssr.pretrain", "--cfg", "job", "task=row", "profile=smoke",
+                           "profile.spotq.train_actions=7"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and "name: row" in proc.stdout and "train_actions: 7" in proc.stdout, proc.stderr
+
+
+def test_cli_trains_lists_a_failed_job_and_does_not_retrain(tmp_path, capsys):
+    """task=row,stack where row's resume file is corrupt: stack still trains and ships, row is
+    listed at the end, exit 1; re-running stack finds it finished."""
+    bad = tmp_path / "r" / "smoke" / "row" / "s0" / "resume.pt"
+    bad.parent.mkdir(parents=True)
+    bad.write_bytes(b"not a resume file")
+    args = ["profile=smoke", "profile.spotq.train_actions=3", f"run_dir={tmp_path}/r", f"checkpoint_dir={tmp_path}/c",
+            "progress_bar=false"]
+    proc = subprocess.run([sys.executable, "-m", "ssr.pretrain", "task=row,stack", *args, f"hydra.sweep.dir={tmp_path}/h"],
+                          cwd=REPO, capture_output=True, text=True, timeout=600)
+    errors = [x for x in proc.stderr.splitlines() if x.strip() and "pybullet build time" not in x]
+    assert proc.returncode == 1 and errors[0] == "1 of 2 jobs failed (the others ran to the end):", proc.stderr
+    assert errors[1].startswith(f"  row/s0: resume file {bad} is unreadable") and len(errors) == 2, proc.stderr
+    lines = [json.loads(x) for x in proc.stdout.splitlines() if x.startswith("{")]
+    assert [(x["task"], x["seed"], x["actions"], x["profile"]) for x in lines] == [("stack", 0, 3, "smoke")]
+    ckpt = tmp_path / "c" / "smoke" / "spotq-stack-s0.pt"
+    side = json.loads(ckpt.with_suffix(".json").read_text())
+    assert side["sha256"] == lines[0]["sha256"] and side["config"]["spotq"]["threads"] == 1   # profile.spotq.threads
+    resume = tmp_path / "r" / "smoke" / "stack" / "s0" / "resume.pt"
+    stamp = resume.stat().st_mtime_ns
+    again = run_job(compose("task=stack", *args))                 # the same command again: nothing to do
+    assert again["sha256"] == side["sha256"] and resume.stat().st_mtime_ns == stamp
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["sha256"] == side["sha256"]
+    assert os.path.getsize(bad) == len(b"not a resume file")     # a failed job's files are left alone
 
 
 def test_ships_the_better_validated_snapshot(tmp_path, monkeypatch):

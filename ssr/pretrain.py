@@ -123,13 +123,13 @@ def run_job(cfg: DictConfig) -> dict:
     job = resolve(cfg)
     from ssr.checkpoints import CheckpointError
     from ssr.spotq.trainer import ResumeError, pretrain
-    from ssr.sweep import job_threads
+    from ssr.sweep import bar_position, job_threads
 
     threads = job_threads(job.threads if job.threads is not None else job.profile.spotq.threads)
     profile = replace(job.profile, spotq=replace(job.profile.spotq, threads=threads))  # the trainer sets it
     try:
         meta = pretrain(job.task, profile, run_dir=job.run_dir, checkpoint_dir=job.checkpoint_dir, device=job.device,
-                        progress_bar=job.progress_bar, seed=job.seed)
+                        progress_bar=job.progress_bar, seed=job.seed, bar_position=bar_position())
     except (ResumeError, CheckpointError) as e:
         raise JobFailed(str(e).splitlines()[0]) from None
     print(json.dumps({k: meta.get(k) for k in SUMMARY_KEYS}), flush=True)
@@ -151,9 +151,10 @@ def _interrupted(jobs: Sequence[PretrainJob], t0: float) -> str:
     done = [j for j in jobs if since(j.checkpoint)]
     saved = [j for j in jobs if j not in done and since(j.run_dir / "resume.pt")]
     roots = ", ".join(dict.fromkeys(str(j.run_dir.parent.parent) for j in jobs))
-    every = sorted({f"{j.profile.spotq.checkpoint_every_s:g}" for j in jobs})
+    every = sorted({j.profile.spotq.checkpoint_every_s for j in jobs})
+    when = "after every action" if every == [0.0] else f"every {'/'.join(f'{x:g}' for x in every)} s"
     return (f"{len(done)} of {len(jobs)} run(s) finished and {len(saved)} more saved their resume state in this run "
-            f"({roots}); a run's actions since its last save (every {'/'.join(every)} s) are redone")
+            f"({roots}); a run's actions since its last save ({when}) are redone")
 
 
 APP = App(prog=PROG, script="ssr-pretrain", config_name="pretrain", groups=("task", "profile"), expands=("task",),

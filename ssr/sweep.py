@@ -186,7 +186,7 @@ def _launcher_cfg() -> dict:
         return {}
 
 
-def _bar_position() -> int:
+def bar_position() -> int:
     """tqdm line for this job: its index among the launcher's parallel jobs, else 0."""
     try:
         from hydra.core.hydra_config import HydraConfig
@@ -274,7 +274,7 @@ def _run(job: Job) -> dict:
     resolved = {"method": {"name": job.method, "options": job.options}, "policy_seed": job.policy_seed,
                 "profile": asdict(job.profile), "env": asdict(job.env), "fold": job.fold}
     wins = sum(bool(s["success"]) for s in done.values())
-    bar = tqdm(pending, desc=job.label, unit="trial", disable=not job.progress_bar, position=_bar_position(),
+    bar = tqdm(pending, desc=job.label, unit="trial", disable=not job.progress_bar, position=bar_position(),
                dynamic_ncols=True)
     busy_by = set()
     for t, path, ident, inputs, fp, _ in bar:

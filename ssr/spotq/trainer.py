@@ -155,11 +155,12 @@ class SpotQTrainer:
     and test scenes are the same for every seed).
     checkpoint_dir: root of shipped checkpoints (default the repo's ``checkpoints``).
     world_factory(task, profile) -> a BlockWorld-like object (tests may pass their own).
+    bar_position: the progress bar's terminal line (parallel jobs each take their own).
     """
 
     def __init__(self, task: str, profile: Profile, run_dir: str | Path | None = None,
                  checkpoint_dir: str | Path | None = None, device: str = "auto", progress_bar: bool = True,
-                 world_factory: Callable = default_world_factory, seed: int = 0):
+                 world_factory: Callable = default_world_factory, seed: int = 0, bar_position: int = 0):
         self.task = check_task(task)
         if int(seed) < 0:
             raise ValueError(f"seed={seed}: training seeds are >= 0")
@@ -171,6 +172,7 @@ class SpotQTrainer:
         self.run_dir = Path(run_dir) if run_dir else RUN_ROOT / profile.name / task / f"s{self.seed}"
         self.checkpoint_dir = checkpoint_dir
         self.progress_bar = progress_bar
+        self.bar_position = int(bar_position)
         self.world_factory = world_factory
         self.device = torch.device("cuda" if device == "auto" and torch.cuda.is_available()
                                    else ("cpu" if device == "auto" else device))
@@ -240,7 +242,7 @@ class SpotQTrainer:
             obs = self._start_trial(world)
             q = self.net.q_maps(obs.color, obs.depth, obs.primitive).cpu()
             bar = tqdm(total=self.cfg.train_actions, initial=self.c.actions, unit="act", dynamic_ncols=True,
-                       desc=f"spotq {self.task}", disable=not self.progress_bar)
+                       desc=f"spotq {self.task}", disable=not self.progress_bar, position=self.bar_position)
             with bar:
                 while self.c.actions < self.cfg.train_actions:
                     obs, q = self.step(world, obs, q)

@@ -1,5 +1,6 @@
 # @package hydra.launcher
 # SLURM through submitit: python -m ssr.sweep method=all fold=all hydra/launcher=slurm hydra.launcher.partition=...
+# (the same for python -m ssr.pretrain task=all ... and python -m ssr.finetune fold=all ...)
 defaults:
   - submitit_slurm
 timeout_min: 120

@@ -239,7 +239,9 @@ def test_unknown_names_list_the_valid_ones(capsys):
                        (["profile=laptop"], "unknown profile 'laptop'; valid: cpu, paper, smoke"),
                        (["fold=glob(x*)"], "fold=glob(x*) matches no fold"),
                        (["--cfg", "job", "method=oracle,nope"], "unknown method 'nope'"),
-                       (["fold=range(2)"], "not a range")):
+                       (["fold=range(2)"], "not a range"),
+                       (["profile.world.frction=0.7"], "Could not override 'profile.world.frction': Key 'frction' not in "
+                                                       "'WorldCfg'; see `python -m ssr.sweep --help`")):
         with pytest.raises(SystemExit) as e:
             check_command_line(argv, APP)
         err = capsys.readouterr().err

@@ -196,6 +196,9 @@ def test_task_all_and_seeds_expand_to_jobs_with_their_own_run_dirs(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "ssr.pretrain", "--cfg", "job", "task=row", "profile=smoke",
                            "profile.spotq.train_actions=7"], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and "name: row" in proc.stdout and "train_actions: 7" in proc.stdout, proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "ssr.pretrain", "--help"], cwd=REPO, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0 and "task=stack,row,unstack,vertical_square,all" in proc.stdout, proc.stderr
 
 
 def test_cli_trains_lists_a_failed_job_and_does_not_retrain(tmp_path, capsys):

@@ -47,10 +47,10 @@ from typing import Callable, Optional
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from ssr.checkpoints import REPO, git_commit, read_sidecar, save_checkpoint
 from ssr.config import TASKS, Profile, check_task
+from ssr.spotq.loss import spotq_loss
 from ssr.spotq.masks import action_mask
 from ssr.spotq.network import QNetwork
 from ssr.spotq.policy import (SpotQEmbedder, SpotQPolicy, checkpoint_path, evaluate_greedy, masked_argmax,
@@ -65,7 +65,6 @@ TRAIN_SEED_BASE = 1_000_000       # training scenes: TRAIN_SEED_BASE * (task ind
 VAL_TASK_STRIDE = 1000            # validation scenes: eval.val_seed_base + 1000 * task index + i
 REPLAY_BUDGET_BYTES = 1 << 30     # replay capacity = min(train_actions, this / bytes per entry)
 EPS_START, EPS_MIN = 0.5, 0.01
-HUBER_BETA = 1.0
 FAIL_ENDS = ("left_workspace", "unstable", "topple")
 PLOT_EVERY_S = 60.0
 RESUME_FORMAT = 1
@@ -75,6 +74,10 @@ RESUMABLE_CHANGES = {"spotq": {"train_actions", "checkpoint_every_s", "eval_tria
 CURVE_FIELDS = ("trial", "seed", "actions", "trial_actions", "success", "end_reason", "max_progress",
                 "grasp_rate", "place_rate", "epsilon", "train_steps", "wall_time_s", "val_success")
 RANDOM_WHEN_EXPLORING = 0.5       # original: an exploring step is a random unmasked action half the time
+
+
+class ResumeError(RuntimeError):
+    """A resume file that cannot be continued (unreadable, another task or seed, another config)."""
 
 
 def epsilon(t: int, decay: float) -> float:
@@ -152,11 +155,12 @@ class SpotQTrainer:
     and test scenes are the same for every seed).
     checkpoint_dir: root of shipped checkpoints (default the repo's ``checkpoints``).
     world_factory(task, profile) -> a BlockWorld-like object (tests may pass their own).
+    bar_position: the progress bar's terminal line (parallel jobs each take their own).
     """
 
     def __init__(self, task: str, profile: Profile, run_dir: str | Path | None = None,
                  checkpoint_dir: str | Path | None = None, device: str = "auto", progress_bar: bool = True,
-                 world_factory: Callable = default_world_factory, seed: int = 0):
+                 world_factory: Callable = default_world_factory, seed: int = 0, bar_position: int = 0):
         self.task = check_task(task)
         if int(seed) < 0:
             raise ValueError(f"seed={seed}: training seeds are >= 0")
@@ -168,6 +172,7 @@ class SpotQTrainer:
         self.run_dir = Path(run_dir) if run_dir else RUN_ROOT / profile.name / task / f"s{self.seed}"
         self.checkpoint_dir = checkpoint_dir
         self.progress_bar = progress_bar
+        self.bar_position = int(bar_position)
         self.world_factory = world_factory
         self.device = torch.device("cuda" if device == "auto" and torch.cuda.is_available()
                                    else ("cpu" if device == "auto" else device))
@@ -241,7 +246,7 @@ class SpotQTrainer:
             obs = self._start_trial(world)
             q = self.net.q_maps(obs.color, obs.depth, obs.primitive).cpu()
             bar = tqdm(total=self.cfg.train_actions, initial=self.c.actions, unit="act", dynamic_ncols=True,
-                       desc=f"spotq {self.task}", disable=not self.progress_bar)
+                       desc=f"spotq {self.task}", disable=not self.progress_bar, position=self.bar_position)
             with bar:
                 while self.c.actions < self.cfg.train_actions:
                     obs, q = self.step(world, obs, q)
@@ -316,15 +321,11 @@ class SpotQTrainer:
                  mask: np.ndarray) -> float:
         """One optimiser step on one executed action; returns Q at the action before the step.
 
-        Loss: Huber(Q(action), label) + [argmax of the unmasked Q map of the action's rotation is
-        masked] * Huber(Q(argmax), 0)."""
+        Loss: ``loss.spotq_loss``: Huber(Q(action), label) + [argmax of the unmasked Q map of the
+        action's rotation is masked] * Huber(Q(argmax), 0)."""
         self.net.train()
         out = self.net.forward_rotation(color[None], depth[None], action.primitive, [action.rot])[0]
-        pred = out[action.row, action.col]
-        loss = F.smooth_l1_loss(pred, torch.tensor(float(label), device=pred.device), beta=HUBER_BETA)
-        r, c = divmod(int(out.detach().argmax()), self.px)
-        if not mask[r, c]:
-            loss = loss + F.smooth_l1_loss(out[r, c], torch.zeros((), device=pred.device), beta=HUBER_BETA)
+        loss, pred = spotq_loss(out, action.row, action.col, label, mask)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()
@@ -491,7 +492,7 @@ class SpotQTrainer:
         try:
             state = torch.load(self.resume_path, map_location="cpu", weights_only=True)
         except Exception as e:  # corrupt zip / pickle
-            raise RuntimeError(f"resume file {self.resume_path} is unreadable ({type(e).__name__}: {e}); "
+            raise ResumeError(f"resume file {self.resume_path} is unreadable ({type(e).__name__}: {e}); "
                                "delete it to train from scratch") from e
         self._check_compatible(state)
         self.net.load_state_dict(state["net"])
@@ -518,7 +519,7 @@ class SpotQTrainer:
     def _check_compatible(self, state: dict) -> None:
         if state.get("format") != RESUME_FORMAT or state.get("task") != self.task \
                 or int(state.get("seed", 0)) != self.seed:
-            raise RuntimeError(f"{self.resume_path} is not a resume file of task {self.task} seed {self.seed}; delete it or use another run_dir")
+            raise ResumeError(f"{self.resume_path} is not a resume file of task {self.task} seed {self.seed}; delete it or use another run_dir")
         old, new = state["config"], asdict(self.profile)
         diffs = []
         for section, value in new.items():
@@ -531,7 +532,7 @@ class SpotQTrainer:
                 if k not in allowed and old.get(section, {}).get(k) != v:
                     diffs.append(f"{section}.{k}: {old.get(section, {}).get(k)!r} -> {v!r}")
         if diffs:
-            raise RuntimeError(f"cannot resume {self.resume_path}: the config changed ({'; '.join(diffs)}). "
+            raise ResumeError(f"cannot resume {self.resume_path}: the config changed ({'; '.join(diffs)}). "
                                f"Delete {self.run_dir} to start over, or restore the old values.")
 
 

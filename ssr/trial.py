@@ -63,10 +63,9 @@ def checkpoint_hashes(policy) -> dict[str, str]:
 
 
 def had_reversal(task: str, progress: list[int]) -> bool:
-    """Any drop of progress from one action to the next; unstack has no reversals (a drop there
-    is a topple, which ends the trial as a failure)."""
-    if task == "unstack":
-        return False
+    """Any drop of progress from one action to the next, for every task (analysis/io derives the
+    same from progress_seq). For unstack a drop is a block put back on the tower (a topple is a
+    rise); its recovery is undefined anyway (analysis.metrics.NO_RECOVERY_TASKS)."""
     return any(tasks.is_reversal(a, b) for a, b in zip(progress[:-1], progress[1:]))
 
 

@@ -129,3 +129,17 @@ def test_bad_switch_values_are_rejected():
         load_profile("smoke", {"world": {"unstack_tower_yaw": "random"}})
     with pytest.raises(ValueError, match="no_change_limit"):
         load_profile("smoke", {"eval": {"no_change_limit": -1}})
+
+
+@pytest.mark.parametrize("task", ["stack", "unstack"])
+def test_record_had_reversal_matches_the_analysis_definition(task):
+    """A drop of progress is a reversal for every task (an unstack drop is a block put back on the
+    tower; a topple is a rise): the record's flag must equal what analysis/io derives from the
+    progress, or every such unstack record prints a "had_reversal disagrees" warning."""
+    from analysis.metrics import detect_reversal
+    from ssr.trial import had_reversal
+
+    progress = [1, 2, 1, 2, 3]                 # initial progress, then one per action
+    assert had_reversal(task, progress) is True
+    assert had_reversal(task, progress) == detect_reversal(progress[1:], initial=progress[0])
+    assert had_reversal(task, [1, 2, 2, 3]) is False

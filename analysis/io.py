@@ -289,8 +289,10 @@ def _index_keys(root: Path, rows: list[dict]
 def index_is_fresh(root: Path, rows: list[dict], trial_files: Sequence[Path]) -> bool:
     """The index is stale when a trial file is missing from it or newer than it.
 
-    An index with two rows naming one path is stale too (when there are records to rebuild
-    from). A file matches a row by the row's "path" (relative to root, or absolute); a row without one
+    When there are records to rebuild from, an index with two rows naming one path is stale too,
+    and so is one with a row whose record is gone (deleted to be redone, or moved to
+    ``.damaged/``). An index with no records beside it (e.g. ``results/cpu``) is read as it is.
+    A file matches a row by the row's "path" (relative to root, or absolute); a row without one
     matches by (method, fold, policy_seed, trial): the trial number in ``trial_<n>.mcap``, the
     method and fold each naming a directory on the file's relative path, and the seed from an
     ``s<k>`` directory (0 without one).
@@ -299,6 +301,7 @@ def index_is_fresh(root: Path, rows: list[dict], trial_files: Sequence[Path]) ->
     paths, by_trial = _index_keys(root, rows)
     if trial_files and len(paths) < sum(r.get("path") is not None for r in rows):
         return False  # two rows for one record (e.g. a redone trial appended again)
+    matched: set[tuple[str, str, int, int]] = set()  # (method, fold, seed, trial) of path-less rows
     for f in trial_files:
         rel = f.relative_to(root).as_posix()
         if f.stat().st_mtime > mtime:
@@ -308,7 +311,17 @@ def index_is_fresh(root: Path, rows: list[dict], trial_files: Sequence[Path]) ->
         m, parts = _TRIAL_RE.fullmatch(f.name), set(Path(rel).parts[:-1])
         keys = by_trial.get(int(m.group(1)), set()) if m else set()
         seed = seed_of_path(rel)
-        if not any(meth in parts and fold in parts and s == seed for meth, fold, s in keys):
+        hits = {(meth, fold, s, int(m.group(1))) for meth, fold, s in keys
+                if meth in parts and fold in parts and s == seed}
+        if not hits:
+            return False
+        matched |= hits
+    if trial_files:  # a row whose record is gone
+        rels = {f.relative_to(root).as_posix() for f in trial_files}
+        if paths - rels:
+            return False
+        if any((meth, fold, s, t) not in matched for t, keys in by_trial.items()
+               for meth, fold, s in keys):
             return False
     return True
 

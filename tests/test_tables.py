@@ -231,6 +231,31 @@ def test_index_freshness(tmp_path, monkeypatch) -> None:
     assert len(calls) == 2
 
 
+def test_index_rows_whose_record_is_gone_make_it_stale(tmp_path, monkeypatch) -> None:
+    # A record deleted (to be redone) or moved to .damaged/ after it was indexed must not be
+    # counted from its old index row: the index is rebuilt from the records that exist.
+    calls: list[str] = []
+    monkeypatch.setitem(sys.modules, "ssr.record", fake_record_module(calls))
+    rows = make_records(tmp_path)
+    paths = [f"ssr_ccd/stack/trial_{i:03d}.mcap" for i in range(2)]
+    write_index(tmp_path, [dict(r, path=p) for r, p in zip(rows, paths)])
+    (tmp_path / paths[1]).unlink()
+    got = io.load_runs_dir(tmp_path)
+    assert sorted(r["trial"] for r in got) == [0] and calls == ["trial_000.mcap"]
+    # The same for an index without paths (rows matched by method, fold, policy seed, trial).
+    make = tmp_path / "nopath"
+    rows = make_records(make)
+    write_index(make, [dict(r, path=None) for r in rows])
+    (make / paths[1]).unlink()
+    calls.clear()
+    assert sorted(r["trial"] for r in io.load_runs_dir(make)) == [0]
+    # An index alone (results/cpu: no records beside it) is still read as it is.
+    alone = tmp_path / "alone"
+    write_index(alone, [dict(r, path=p) for r, p in zip(rows, paths)])
+    calls.clear()
+    assert len(io.load_runs_dir(alone)) == 2 and calls == []
+
+
 def test_empty_input_exits_2_with_hint(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, str(REPO / "analysis" / "tables.py"),
                            str(tmp_path / "nothing")], capture_output=True, text=True, cwd=tmp_path)

@@ -11,7 +11,8 @@ over seeds and the intervals resample seeds and then trials (rules in analysis/s
 Paper values are attached to sim rows (Tables 2, 4) and non-sim rows (Table 5); diff = ours -
 paper; comparing a profile other than "paper" with them prints a warning. Exact McNemar tests
 (Holm-corrected over all of them) compare ssr_ccd with ssr_l2cd and transporter, per task and
-pooled, on trials matched by (profile, task, env, policy_seed, trial).
+pooled, on trials matched by (profile, task, env, policy_seed, trial); trials without a partner
+are left out of them, with a warning.
 
 Output goes to stdout only; --out DIR also writes the tables there (one file per table, and all
 of them in tables.<ext>; csv: one tidy long table), figure6.png and profiles.png.
@@ -138,6 +139,7 @@ def paired_comparisons(trials: pd.DataFrame) -> pd.DataFrame:
                  "with one task?)")
             continue
         pairs = A.merge(B, on=PAIR_KEY, suffixes=("_a", "_b"))
+        _warn_unpaired(a, b, A, B, pairs)
         if (pairs["seed_a"] != pairs["seed_b"]).any():
             warn(f"{a} vs {b}: {int((pairs['seed_a'] != pairs['seed_b']).sum())} matched trials "
                  "have different scene seeds (not the same scenes)")
@@ -156,6 +158,17 @@ def paired_comparisons(trials: pd.DataFrame) -> pd.DataFrame:
     if not out.empty:
         out["p_holm"] = metrics.holm(out["p"].to_numpy())
     return out
+
+
+def _warn_unpaired(a: str, b: str, A: pd.DataFrame, B: pd.DataFrame, pairs: pd.DataFrame) -> None:
+    """One warning when trials of a (profile, env) that both methods ran have no partner (other
+    policy seeds or trial ranges): the paired test leaves them out, unlike Tables 2 and 4."""
+    shared = A[["profile", "env"]].drop_duplicates().merge(B[["profile", "env"]].drop_duplicates())
+    n_a, n_b = (len(X.merge(shared)) for X in (A, B))
+    if len(pairs) < max(n_a, n_b):
+        warn(f"{a} vs {b}: {n_a - len(pairs)} of {n_a} {a} trials and {n_b - len(pairs)} of {n_b} {b} "
+             f"trials have no partner with the same {tuple(PAIR_KEY)} and are left out of the paired "
+             "test (different policy seeds or trial ranges)")
 
 
 def profile_warning(tables: dict[str, pd.DataFrame]) -> Optional[str]:

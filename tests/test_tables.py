@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 import types
+import warnings
 from io import StringIO
 from pathlib import Path
 
@@ -412,6 +413,23 @@ def test_mcnemar_pairs_on_policy_seed() -> None:
     row = cmp[cmp.task == "stack"].iloc[0]
     # seed 0: A only on trial 0; seed 1: B only on trials 1, 2 -> 6 pairs, b10 = 1, b01 = 2.
     assert (row.pairs, row.seeds, row.b10, row.b01) == (6, 2, 1, 2)
+
+
+def test_mcnemar_warns_about_trials_left_unpaired() -> None:
+    # ssr_ccd has policy seeds 0 and 1, ssr_l2cd only seed 0: the paired test can use seed 0 only,
+    # and says so instead of silently leaving seed 1's trials out. ssr_ccd's shifted-env trials
+    # have no ssr_l2cd counterpart env at all: nothing to pair there, no warning about them.
+    a = seeded_rows({0: [True, True, False], 1: [True, False, False]}, "ssr_ccd")
+    a += [dict(r, env="shifted") for r in seeded_rows({0: [True, False]}, "ssr_ccd")]
+    b = seeded_rows({0: [False, True, False]}, "ssr_l2cd")
+    with pytest.warns(io.AnalysisWarning, match=r"ssr_ccd vs ssr_l2cd: 3 of 6 ssr_ccd trials and 0 of "
+                      r"3 ssr_l2cd trials .*no partner"):
+        cmp = tables.paired_comparisons(pd.DataFrame(a + b))
+    assert cmp[cmp.task == "stack"].iloc[0].pairs == 3
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", io.AnalysisWarning)  # fully paired: silent
+        tables.paired_comparisons(pd.DataFrame(a[:6] + seeded_rows({0: [False] * 3, 1: [True] * 3},
+                                                                    "ssr_l2cd")))
 
 
 # --- paper-ready output ----------------------------------------------------------------------

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 import types
+import warnings
 from io import StringIO
 from pathlib import Path
 
@@ -231,6 +232,31 @@ def test_index_freshness(tmp_path, monkeypatch) -> None:
     assert len(calls) == 2
 
 
+def test_index_rows_whose_record_is_gone_make_it_stale(tmp_path, monkeypatch) -> None:
+    # A record deleted (to be redone) or moved to .damaged/ after it was indexed must not be
+    # counted from its old index row: the index is rebuilt from the records that exist.
+    calls: list[str] = []
+    monkeypatch.setitem(sys.modules, "ssr.record", fake_record_module(calls))
+    rows = make_records(tmp_path)
+    paths = [f"ssr_ccd/stack/trial_{i:03d}.mcap" for i in range(2)]
+    write_index(tmp_path, [dict(r, path=p) for r, p in zip(rows, paths)])
+    (tmp_path / paths[1]).unlink()
+    got = io.load_runs_dir(tmp_path)
+    assert sorted(r["trial"] for r in got) == [0] and calls == ["trial_000.mcap"]
+    # The same for an index without paths (rows matched by method, fold, policy seed, trial).
+    make = tmp_path / "nopath"
+    rows = make_records(make)
+    write_index(make, [dict(r, path=None) for r in rows])
+    (make / paths[1]).unlink()
+    calls.clear()
+    assert sorted(r["trial"] for r in io.load_runs_dir(make)) == [0]
+    # An index alone (results/cpu: no records beside it) is still read as it is.
+    alone = tmp_path / "alone"
+    write_index(alone, [dict(r, path=p) for r, p in zip(rows, paths)])
+    calls.clear()
+    assert len(io.load_runs_dir(alone)) == 2 and calls == []
+
+
 def test_empty_input_exits_2_with_hint(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, str(REPO / "analysis" / "tables.py"),
                            str(tmp_path / "nothing")], capture_output=True, text=True, cwd=tmp_path)
@@ -387,6 +413,23 @@ def test_mcnemar_pairs_on_policy_seed() -> None:
     row = cmp[cmp.task == "stack"].iloc[0]
     # seed 0: A only on trial 0; seed 1: B only on trials 1, 2 -> 6 pairs, b10 = 1, b01 = 2.
     assert (row.pairs, row.seeds, row.b10, row.b01) == (6, 2, 1, 2)
+
+
+def test_mcnemar_warns_about_trials_left_unpaired() -> None:
+    # ssr_ccd has policy seeds 0 and 1, ssr_l2cd only seed 0: the paired test can use seed 0 only,
+    # and says so instead of silently leaving seed 1's trials out. ssr_ccd's shifted-env trials
+    # have no ssr_l2cd counterpart env at all: nothing to pair there, no warning about them.
+    a = seeded_rows({0: [True, True, False], 1: [True, False, False]}, "ssr_ccd")
+    a += [dict(r, env="shifted") for r in seeded_rows({0: [True, False]}, "ssr_ccd")]
+    b = seeded_rows({0: [False, True, False]}, "ssr_l2cd")
+    with pytest.warns(io.AnalysisWarning, match=r"ssr_ccd vs ssr_l2cd: 3 of 6 ssr_ccd trials and 0 of "
+                      r"3 ssr_l2cd trials .*no partner"):
+        cmp = tables.paired_comparisons(pd.DataFrame(a + b))
+    assert cmp[cmp.task == "stack"].iloc[0].pairs == 3
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", io.AnalysisWarning)  # fully paired: silent
+        tables.paired_comparisons(pd.DataFrame(a[:6] + seeded_rows({0: [False] * 3, 1: [True] * 3},
+                                                                    "ssr_l2cd")))
 
 
 # --- paper-ready output ----------------------------------------------------------------------

@@ -38,6 +38,11 @@ comparison: venv
 demos: venv
 	$(BIN)/python -m ssr.demos task=all n=2
 
+# Every task's SPOT-Q policy for one training seed, two at a time (resumes; finished runs are skipped).
+SEED ?= 0
+pretrain: venv
+	$(BIN)/python -m ssr.pretrain task=all seed=$(SEED) $(JOBS)
+
 bench: venv
 	$(BIN)/python -m ssr.bench world
 

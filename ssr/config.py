@@ -136,6 +136,8 @@ def validate_profile(prof: Profile) -> None:
         raise ValueError(f"eval.no_change_limit={prof.eval.no_change_limit}: must be >= 0 or null (off)")
     if prof.spotq.trunk not in ("small", "densenet121"):
         raise ValueError(f"spotq.trunk={prof.spotq.trunk!r}: valid: small, densenet121")
+    if prof.spotq.optimizer not in ("sgd", "adam"):
+        raise ValueError(f"spotq.optimizer={prof.spotq.optimizer!r}; valid: sgd, adam")
     if prof.eval.trials < 1 or prof.eval.n_demos < 1:
         raise ValueError("eval.trials and eval.n_demos must be >= 1")
 

@@ -99,8 +99,6 @@ def resolve(cfg: DictConfig) -> PretrainJob:
         validate_profile(c.profile)
     except ValueError as e:
         raise BadInput(f"profile.{e}") from None
-    if c.profile.spotq.optimizer not in ("sgd", "adam"):
-        raise BadInput(f"profile.spotq.optimizer={c.profile.spotq.optimizer!r}; valid: sgd, adam")
     if c.seed < 0:
         raise BadInput(f"seed={c.seed}: training seeds are >= 0")
     if c.device not in DEVICES and not c.device.startswith("cuda:"):

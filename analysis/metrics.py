@@ -14,15 +14,24 @@ table cell. All rates are fractions in [0, 1]. Conventions chosen here:
   success of the trials that reversed.
 
 Intervals over training runs (:func:`seed_bootstrap`): the data are strata (tasks) of policy
-seeds of trials. The estimate is the mean over strata of the mean over seeds of each seed's
-ratio. The interval is a stratified two-level bootstrap (Agarwal et al. 2021 stratify over tasks;
-here each task's seeds are resampled, then the trials inside every drawn seed), percentile
-method, with ``scipy.stats.bootstrap`` drawing the seeds and the statistic drawing the trials.
-With one seed per stratum it is scipy's one-level BCa bootstrap over trials (stratified by
-task). rliable is not used: it is not installed, its last release (1.2.0, 2024) pulls arch,
-statsmodels, seaborn and absl into this environment, and its ``StratifiedBootstrap`` resamples
-runs only, never the episodes inside a run. Resamples use a fixed seed, so tables are
+seeds of trials, and trial i of a task is the same scene for every seed (seeds and scenes are
+crossed factors). The estimate is the mean over strata of the mean over seeds of each seed's
+ratio. The interval is a stratified crossed ("pigeonhole", Owen 2007) bootstrap, percentile
+method: in each task the seeds are drawn with replacement and, independently, the scene indices,
+and every drawn seed is scored on the same drawn scenes. Resampling trials separately inside
+each seed would treat one hard scene as three independent trials and make the interval too
+narrow; the crossed draw keeps scene difficulty shared, and is slightly conservative. With one
+seed per stratum it is scipy's one-level BCa bootstrap over trials (stratified by task), as
+before seeds existed. Neither ``scipy.stats.bootstrap`` nor rliable resamples crossed factors
+(rliable's ``StratifiedBootstrap`` resamples runs only, never the episodes inside a run; it is
+not installed and its last release, 1.2.0 of 2024, pulls arch, statsmodels, seaborn and absl),
+so the crossed draw is done here with numpy. Resamples use a fixed seed, so tables are
 reproducible to the byte.
+
+Paired tests over several seeds (:func:`clustered_sign_test`): the pairs (seed, scene) of one
+scene are not independent, so the unit is the scene: d_i = (seeds where A alone succeeded) -
+(seeds where B alone succeeded) on scene i, and the exact sign-flip test of sum(d_i). With one
+seed it is exactly the two-sided exact McNemar test.
 """
 from __future__ import annotations
 
@@ -176,6 +185,30 @@ def mcnemar_exact(a_success: Sequence[bool], b_success: Sequence[bool]) -> tuple
     return b01, b10, p
 
 
+def clustered_sign_test(diffs: Sequence[int]) -> float:
+    """Exact two-sided sign-flip test of sum(diffs) = 0 with each scene as one unit.
+
+    diffs: (scenes,) integers, d_i = (seeds where A alone succeeded on scene i) - (seeds where
+    B alone did). Under the null every d_i is as likely +|d_i| as -|d_i|, independently; p is
+    P(|sum of those| >= |observed sum|), computed exactly by convolving the scenes' two-point
+    distributions. With one seed (|d_i| <= 1) it equals :func:`mcnemar_exact`'s p.
+    """
+    d = np.asarray(diffs)
+    if d.ndim != 1 or (d.size and not np.issubdtype(d.dtype, np.integer)):
+        raise ValueError(f"clustered_sign_test needs a 1-D array of integers; got {d!r}")
+    mags = np.abs(d[d != 0]).astype(int)
+    if mags.size == 0:
+        return 1.0
+    top = int(mags.sum())
+    dist = np.zeros(2 * top + 1)  # dist[k] = P(sum = k - top)
+    dist[top] = 1.0
+    for m in mags:
+        dist = 0.5 * (np.roll(dist, m) + np.roll(dist, -m))  # no wrap: |partial sum| <= top
+    observed = abs(int(d.sum()))
+    values = np.abs(np.arange(-top, top + 1))
+    return float(min(1.0, dist[values >= observed].sum()))
+
+
 def holm(pvalues: Sequence[float]) -> np.ndarray:
     """Holm step-down adjusted p-values, in the input order."""
     p = np.asarray(pvalues, dtype=float)
@@ -201,15 +234,15 @@ def ratio(num: np.ndarray, den: np.ndarray) -> float:
     return float(np.sum(num) / np.sum(den))
 
 
-def metric_terms(metric: str, task: str, success: Sequence[bool], n_actions: Sequence[int],
+def metric_cells(metric: str, task: str, success: Sequence[bool], n_actions: Sequence[int],
                  ideal: Sequence[int], max_progress: Sequence[int],
                  had_reversal: Sequence[bool]) -> Optional[Terms]:
-    """The (num, den) per-trial arrays whose ratio of sums is ``metric`` for one trial set.
+    """Per-trial (num, den) of ``metric``, one entry per given trial, (n,) each.
 
     success_rate: (success, 1); action_efficiency: :func:`efficiency_terms`; progress:
-    (max_progress / 4, 1); recovery: (success, 1) over the trials that reversed only, None when
-    :func:`recovery` is None. All arrays are (n,) for the n trials (the reversed ones for
-    recovery), with n >= 1.
+    (max_progress / 4, 1); recovery: (success, 1) on the trials that reversed and (0, 0) on the
+    others (they do not count), None when :func:`recovery` is None. Keeping every trial keeps
+    the arrays of several seeds aligned by scene (the crossed bootstrap needs that).
     """
     s = _bool_array(success, "success")
     if s.size == 0:
@@ -226,17 +259,32 @@ def metric_terms(metric: str, task: str, success: Sequence[bool], n_actions: Seq
         r = _bool_array(had_reversal, "had_reversal")
         if recovery(s, r, task) is None:
             return None
-        return s[r].astype(float), np.ones(int(r.sum()))
+        return (s & r).astype(float), r.astype(float)
     raise ValueError(f"unknown metric {metric!r}; expected one of {RATE_METRICS}")
+
+
+def metric_terms(metric: str, task: str, success: Sequence[bool], n_actions: Sequence[int],
+                 ideal: Sequence[int], max_progress: Sequence[int],
+                 had_reversal: Sequence[bool]) -> Optional[Terms]:
+    """The (num, den) per-trial arrays whose ratio of sums is ``metric``: the trials of
+    :func:`metric_cells` that count (den > 0; for recovery the reversed ones), (n,) with n >= 1.
+    """
+    cells = metric_cells(metric, task, success, n_actions, ideal, max_progress, had_reversal)
+    if cells is None:
+        return None
+    num, den = cells
+    keep = den > 0
+    return num[keep], den[keep]
 
 
 # --- intervals over policy seeds and trials --------------------------------------------------
 N_RESAMPLES = 2000
 BOOTSTRAP_SEED = 0
-Strata = Sequence[Sequence[Terms]]  # strata[t][s] = terms of task t, policy seed s
+Strata = Sequence[Sequence[Terms]]  # strata[t][s] = terms of task t, policy seed s, by scene
 
 
-def _check_strata(strata: Strata) -> list[list[Terms]]:
+def _check_strata(strata: Strata) -> list[np.ndarray]:
+    """Each stratum as a (2, seeds, scenes) array of (num, den); seeds share the scene axis."""
     out = []
     for t, seeds in enumerate(strata):
         seeds = [(np.asarray(n, float), np.asarray(d, float)) for n, d in seeds]
@@ -246,9 +294,15 @@ def _check_strata(strata: Strata) -> list[list[Terms]]:
             if n.ndim != 1 or n.shape != d.shape or n.size == 0:
                 raise ValueError(f"stratum {t} seed {s}: num and den must be equal non-empty 1-D "
                                  f"arrays; got {n.shape} and {d.shape}")
-            if (d <= 0).any():
-                raise ValueError(f"stratum {t} seed {s}: every denominator must be > 0")
-        out.append(seeds)
+            if (d < 0).any() or not d.sum() > 0:
+                raise ValueError(f"stratum {t} seed {s}: every denominator must be > 0 (or 0 "
+                                 "for a trial that does not count, with at least one that does)")
+        sizes = {n.size for n, _ in seeds}
+        if len(sizes) > 1:
+            raise ValueError(f"stratum {t}: the seeds' arrays must be aligned by scene (one entry "
+                             f"per scene, den 0 where a seed has no trial); got lengths "
+                             f"{sorted(sizes)}")
+        out.append(np.stack([np.stack([n for n, _ in seeds]), np.stack([d for _, d in seeds])]))
     if not out:
         raise ValueError("seed_bootstrap needs at least one stratum")
     return out
@@ -259,77 +313,91 @@ def seed_estimate(strata: Strata) -> float:
     return float(np.mean([np.mean([ratio(n, d) for n, d in seeds]) for seeds in strata]))
 
 
-def _resampled_ratio(num: np.ndarray, den: np.ndarray, k: int, rng: np.random.Generator
-                     ) -> np.ndarray:
-    """(k,) ratios of k independent resamples (with replacement) of one seed's trials."""
-    draws = rng.integers(0, num.size, size=(k, num.size))
-    return num[draws].sum(-1) / den[draws].sum(-1)
+def align_by_scene(per_seed: Sequence[tuple[Sequence[int], Terms]]) -> list[Terms]:
+    """Put each seed's per-trial (num, den) on one scene axis: the sorted union of trial indices.
+
+    per_seed: [(trial indices (n_s,), (num, den) (n_s,) each)] for the seeds of one task.
+    Returns [(num, den) (N,) each] with (0, 0) where a seed did not run a scene.
+    """
+    scenes = np.unique(np.concatenate([np.asarray(i, int) for i, _ in per_seed]))
+    out = []
+    for idx, (n, d) in per_seed:
+        idx = np.asarray(idx, int)
+        if np.unique(idx).size != idx.size:
+            raise ValueError(f"a seed lists a trial index twice: {idx.tolist()}")
+        pos = np.searchsorted(scenes, idx)
+        num, den = np.zeros(scenes.size), np.zeros(scenes.size)
+        num[pos], den[pos] = n, d
+        out.append((num, den))
+    return out
 
 
 def seed_bootstrap(strata: Strata, confidence: float = 0.95, n_resamples: int = N_RESAMPLES,
                    seed: int = BOOTSTRAP_SEED) -> tuple[float, float, float, float]:
     """(estimate, low, high, standard error) of :func:`seed_estimate` (module docstring).
 
-    strata[t][s] = (num, den) per-trial arrays of task t's policy seed s (:func:`metric_terms`).
-    One seed per stratum: one-level BCa over each stratum's trials (percentile when BCa is
-    degenerate). Otherwise two-level percentile: the seeds of each stratum with two or more are
-    drawn with replacement, then the trials inside each drawn seed. A stratum of one trial (or
-    one seed of one trial) adds no spread; when nothing can be resampled (one seed of one trial
-    in every stratum) the bounds and SE are NaN. low <= estimate <= high always holds (clamped).
+    strata[t][s] = (num, den) of task t's policy seed s, (N_t,) each and aligned by scene
+    (:func:`metric_cells`, :func:`align_by_scene`); den 0 marks a trial that does not count.
+    One seed per stratum: one-level BCa over each stratum's counting trials (percentile when
+    BCa is degenerate). Otherwise the crossed percentile bootstrap: per stratum, seeds and
+    scenes are drawn independently with replacement and every drawn seed is scored on the drawn
+    scenes. A drawn seed with no counting trial among the drawn scenes (recovery) is left out of
+    that replicate's seed mean; a replicate where that leaves a stratum empty is dropped. When
+    nothing can be resampled (one trial everywhere) the bounds and SE are NaN.
+    low <= estimate <= high always holds (clamped).
     """
-    strata = _check_strata(strata)
+    cubes = _check_strata(strata)
     est = seed_estimate(strata)
-    two_level = any(len(seeds) > 1 for seeds in strata)
-    inner = np.random.default_rng(seed + 1)
+    if any(c.shape[1] > 1 for c in cubes):
+        return _crossed_bootstrap(cubes, est, confidence, n_resamples, seed)
+    terms = [(c[0, 0][c[1, 0] > 0], c[1, 0][c[1, 0] > 0]) for c in cubes]
+    varied = [t for t, (n, _) in enumerate(terms) if n.size > 1]
+    if not varied:  # single trials: nothing to resample
+        return est, math.nan, math.nan, math.nan
+    fixed = sum(ratio(*terms[t]) for t in range(len(terms)) if t not in varied)
 
-    if two_level:
-        varied = [t for t, seeds in enumerate(strata) if len(seeds) > 1]
-        data = tuple(np.arange(len(strata[t])) for t in varied)
-
-        def statistic(*idx: np.ndarray, axis: int = -1) -> np.ndarray:
-            lead = idx[0].shape[:-1]
-            b = int(np.prod(lead))
-            total = np.zeros(b)
-            drawn = dict(zip(varied, idx))
-            for t, seeds in enumerate(strata):
-                if t not in drawn:  # one seed: resample its trials only
-                    total += _resampled_ratio(*seeds[0], b, inner)
-                    continue
-                pick = drawn[t].reshape(b, -1)
-                vals = np.empty(pick.shape)
-                for j in range(pick.shape[1]):
-                    for s, (n, d) in enumerate(seeds):
-                        rows = pick[:, j] == s
-                        if rows.any():
-                            vals[rows, j] = _resampled_ratio(n, d, int(rows.sum()), inner)
-                total += vals.mean(-1)
-            return (total / len(strata)).reshape(lead)
-        res = bootstrap(data, statistic, n_resamples=n_resamples, confidence_level=confidence,
-                        method="percentile", vectorized=True, rng=seed)
-    else:
-        terms = [seeds[0] for seeds in strata]
-        varied = [t for t, (n, _) in enumerate(terms) if n.size > 1]
-        if not varied:  # single trials: nothing to resample
-            return est, math.nan, math.nan, math.nan
-        fixed = sum(ratio(*terms[t]) for t in range(len(terms)) if t not in varied)
-
-        def statistic(*idx: np.ndarray, axis: int = -1) -> np.ndarray:
-            out = fixed
-            for t, i in zip(varied, idx):
-                n, d = terms[t]
-                out = out + n[i].sum(axis) / d[i].sum(axis)
-            return out / len(terms)
-        data = tuple(np.arange(terms[t][0].size) for t in varied)
-        res = None
-        for method in ("BCa", "percentile"):
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # degenerate BCa: NaN, then percentile
-                res = bootstrap(data, statistic, n_resamples=n_resamples, vectorized=True,
-                                confidence_level=confidence, method=method, rng=seed)
-            if np.isfinite(res.confidence_interval.low):
-                break
+    def statistic(*idx: np.ndarray, axis: int = -1) -> np.ndarray:
+        out = fixed
+        for t, i in zip(varied, idx):
+            n, d = terms[t]
+            out = out + n[i].sum(axis) / d[i].sum(axis)
+        return out / len(terms)
+    data = tuple(np.arange(terms[t][0].size) for t in varied)
+    res = None
+    for method in ("BCa", "percentile"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # degenerate BCa: NaN, then percentile
+            res = bootstrap(data, statistic, n_resamples=n_resamples, vectorized=True,
+                            confidence_level=confidence, method=method, rng=seed)
+        if np.isfinite(res.confidence_interval.low):
+            break
     lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
     return est, min(lo, est), max(hi, est), float(res.standard_error)
+
+
+def _crossed_bootstrap(cubes: list[np.ndarray], est: float, confidence: float, n_resamples: int,
+                       seed: int) -> tuple[float, float, float, float]:
+    """The several-seed branch of :func:`seed_bootstrap`; cubes[t] is (2, seeds, scenes)."""
+    rng = np.random.default_rng(seed)
+    total = np.zeros(n_resamples)
+    for cube in cubes:
+        num, den = cube  # (S, N) each
+        n_seeds, n_scenes = num.shape
+        scene_counts = rng.multinomial(n_scenes, np.full(n_scenes, 1 / n_scenes), n_resamples)
+        seed_counts = rng.multinomial(n_seeds, np.full(n_seeds, 1 / n_seeds), n_resamples)
+        dsum = scene_counts @ den.T  # (B, S): each seed's denominator on the drawn scenes
+        counts = dsum > 0
+        vals = np.divide(scene_counts @ num.T, dsum, out=np.zeros_like(dsum), where=counts)
+        weight = seed_counts * counts
+        wsum = weight.sum(1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            total += np.where(wsum > 0, (weight * vals).sum(1) / wsum, np.nan)
+    reps = total[np.isfinite(total)] / len(cubes)
+    if reps.size < 2:
+        return est, math.nan, math.nan, math.nan
+    alpha = (1 - confidence) / 2
+    lo, hi = np.quantile(reps, [alpha, 1 - alpha])
+    return est, min(float(lo), est), max(float(hi), est), float(reps.std(ddof=1))
 
 
 def seed_sd(values: Sequence[Optional[float]]) -> float:

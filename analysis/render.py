@@ -31,7 +31,7 @@ TITLES = {
     "table4_costs": "Table 4 (costs): training and annotation costs (means over trials) and "
                     "efficiency",
     "table5": "Table 5: SSR-CCD off the nominal sim (real / sim-to-real proxy)",
-    "comparisons": "Paired exact McNemar tests on success (Holm-adjusted)",
+    "comparisons": "Paired exact tests on success: McNemar, by scene with several seeds (Holm-adjusted)",
 }
 _RESULT_METRICS = ("trials", "successes", "seeds", "success_rate", "action_efficiency",
                    "progress", "progress_se", "recovery", "reversal_trials", "recovered", "tie_rate")

@@ -10,8 +10,9 @@ tasks. Either may hold several policy seeds (training runs). Values (``analysis.
   bootstrap over trials (stratified by task for an average). Recovery is a proportion of the
   reversed trials in a cell, so it gets their Wilson interval there (a bootstrap collapses to
   [0, 0] at 0 of 7); an average's recovery (a mean of per-task ratios) gets the bootstrap.
-- Several seeds: every rate metric gets the two-level seed bootstrap (seeds, then trials), and
-  progress_se is that bootstrap's standard error.
+- Several seeds: every rate metric gets the crossed seed x scene bootstrap (trial i is the same
+  scene for every seed, so each seed's trials are aligned by trial index), and progress_se is
+  that bootstrap's standard error.
 - ``seed_values``: {seed: {metric: value}} (an average's per-seed value averages the tasks that
   seed ran); ``seed_sd``: {metric: SD over seeds} (None with one seed). ``seeds``: how many.
 - Recovery averages the tasks (and seeds) that have one; it is NaN when none has.
@@ -47,9 +48,21 @@ def _ci_names(metric: str) -> tuple[str, str]:
 
 
 def _terms(g: pd.DataFrame, task: str) -> dict[str, Optional[metrics.Terms]]:
+    """{metric: per-trial (num, den) of one seed's rows (``metrics.metric_cells``), or None}."""
     cols = (g["success"].to_numpy(bool), g["n_actions"].to_numpy(), g["ideal_actions"].to_numpy(),
             g["max_progress"].to_numpy(), g["had_reversal"].to_numpy(bool))
-    return {m: metrics.metric_terms(m, task, *cols) for m in metrics.RATE_METRICS}
+    return {m: metrics.metric_cells(m, task, *cols) for m in metrics.RATE_METRICS}
+
+
+def _strata(per: dict, trial_ids: dict, metric: str) -> list[list[metrics.Terms]]:
+    """strata[t][s]: the seeds of each task that have ``metric``, aligned by trial (scene)."""
+    strata = []
+    for t, seeds in per.items():
+        have = [(trial_ids[t][s], terms[metric]) for s, terms in seeds.items()
+                if terms[metric] is not None]
+        if have:
+            strata.append(metrics.align_by_scene(have))
+    return strata
 
 
 def _nan_none(v: float) -> Optional[float]:
@@ -65,6 +78,9 @@ def summarize_group(by_task: dict[str, pd.DataFrame]) -> dict:
         raise ValueError("summarize_group needs at least one task with trial rows")
     per = {t: {int(s): _terms(gs, t) for s, gs in g.groupby("policy_seed", sort=True)}
            for t, g in by_task.items()}
+    trial_ids = {t: {int(s): gs["trial"].to_numpy(int) for s, gs in g.groupby("policy_seed",
+                                                                               sort=True)}
+                 for t, g in by_task.items()}
     multi = any(len(seeds) > 1 for seeds in per.values())
     allrows = pd.concat(by_task.values())
     n, k = len(allrows), int(allrows["success"].sum())
@@ -76,9 +92,7 @@ def summarize_group(by_task: dict[str, pd.DataFrame]) -> dict:
                      annotated_actions=float(allrows["annotated_actions"].mean()),
                      tie_rate=tie_rate(allrows))
     for m in metrics.RATE_METRICS:
-        strata = [[terms[m] for terms in seeds.values() if terms[m] is not None]
-                  for seeds in per.values()]
-        strata = [s for s in strata if s]
+        strata = _strata(per, trial_ids, m)
         lo_name, hi_name = _ci_names(m)
         if not strata:
             out[m] = math.nan

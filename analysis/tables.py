@@ -124,10 +124,13 @@ def build_table5(trials: pd.DataFrame, table2: Optional[pd.DataFrame] = None) ->
 
 
 def paired_comparisons(trials: pd.DataFrame) -> pd.DataFrame:
-    """Exact McNemar, ssr_ccd vs each baseline, per (profile, env, task) and pooled ("all"),
+    """Paired exact tests, ssr_ccd vs each baseline, per (profile, env, task) and pooled ("all"),
     Holm-adjusted; pairs are trials with the same (profile, task, env, policy_seed, trial).
 
-    b10: pairs where ssr_ccd succeeded and the baseline failed; b01 the reverse.
+    b10: pairs where ssr_ccd succeeded and the baseline failed; b01 the reverse. p is the exact
+    sign-flip test with the scene (task, trial) as the unit (``metrics.clustered_sign_test``):
+    the pairs of several policy seeds on one scene are not independent. With one seed this is
+    the exact McNemar test.
     """
     trials, rows = validate_trials(trials), []
     for a, b in COMPARISONS:
@@ -148,8 +151,11 @@ def paired_comparisons(trials: pd.DataFrame) -> pd.DataFrame:
         groups += [(pr, e, "all", g) for (pr, e), g in pairs.groupby(["profile", "env"],
                                                                      sort=False)]
         for pr, e, t, g in groups:
-            b01, b10, p = metrics.mcnemar_exact(g["success_a"].to_numpy(),
+            b01, b10, _ = metrics.mcnemar_exact(g["success_a"].to_numpy(),
                                                 g["success_b"].to_numpy())
+            a_only = g["success_a"].astype(int) - g["success_b"].astype(int)
+            p = metrics.clustered_sign_test(a_only.groupby([g["task"], g["trial"]]).sum()
+                                            .to_numpy(int))
             rows.append(dict(method_a=a, method_b=b, profile=pr, env=e, task=t, pairs=len(g),
                              seeds=int(g["policy_seed"].nunique()),
                              success_a=int(g["success_a"].sum()),

@@ -103,6 +103,11 @@ METHODS: dict[str, Callable] = {
 }
 
 
+# Methods with no learned checkpoint: policy_seed changes nothing, so a sweep over seeds runs them
+# once (at policy_seed=0) instead of counting one run three times as three training seeds.
+UNLEARNED = frozenset({"oracle", "random"})
+
+
 def check_method(name: str) -> str:
     if name not in METHODS:
         raise ValueError(f"unknown method {name!r}; valid: {', '.join(METHODS)}")
@@ -119,4 +124,4 @@ def build_method(name: str, fold: str, profile: Profile, env_cfg: EnvCfg | None 
     return METHODS[name](fold, profile, env_cfg or EnvCfg(), policy_seed=int(policy_seed), **opts)
 
 
-__all__ = ["METHODS", "TASKS", "build_method", "check_method", "load_embedders", "other_tasks"]
+__all__ = ["METHODS", "TASKS", "UNLEARNED", "build_method", "check_method", "load_embedders", "other_tasks"]

@@ -374,8 +374,22 @@ def _interrupted(jobs: Sequence[Job], t0: float) -> str:
             "(a trial in flight is redone)")
 
 
+def _unlearned_at_seed_0(job: list[str]) -> tuple[list[str], Optional[str]]:
+    """A job of a method without learned parts at policy_seed k > 0 becomes its policy_seed=0 job."""
+    from ssr.methods import UNLEARNED
+
+    method = next((o.split("=", 1)[1] for o in job if o.startswith("method=")), None)
+    seeds = [o for o in job if o.split("=", 1)[0].lstrip("+") == "policy_seed"]
+    if method not in UNLEARNED or all(o.split("=", 1)[1].strip() == "0" for o in seeds):
+        return job, None
+    new = [o for o in job if o not in seeds] + ["policy_seed=0"]
+    return new, (f"{method} has no learned parts, so policy_seed does not change it: it runs once, "
+                 "at policy_seed=0")
+
+
 APP = App(prog="python -m ssr.sweep", script="ssr-sweep", config_name="sweep", groups=("method", "fold", "profile", "env"),
-          expands=("method", "fold"), check=resolve, label=_label, summary=summary_table, interrupted=_interrupted)
+          expands=("method", "fold"), check=resolve, label=_label, summary=summary_table, interrupted=_interrupted,
+          normalize=_unlearned_at_seed_0)
 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="sweep", version_base="1.3")

@@ -67,6 +67,9 @@ class App:
     label(cfg) -> str: a job's name in the failure list.
     summary(results) -> str or None: the closing text (stdout) from the finished jobs' return values.
     interrupted(jobs, t0) -> str: what a Ctrl-C kept, from the checked jobs and the start time (epoch s).
+    normalize(job) -> (job, note or None): rewrites one job's overrides before repeated jobs are
+      dropped (the sweep runs methods without learned parts at policy_seed=0 only); each distinct
+      note is printed once.
     """
 
     prog: str
@@ -78,6 +81,7 @@ class App:
     summary: Callable[[Sequence[Any]], Optional[str]]
     interrupted: Callable[[Sequence[Any], float], str]
     script: Optional[str] = None
+    normalize: Optional[Callable[[list[str]], tuple[list[str], Optional[str]]]] = None
 
 
 def load_app(spec: Optional[str]) -> App:
@@ -258,8 +262,20 @@ def job_list(arguments: Sequence[str], app: App, max_batch_size: Optional[int] =
         else:
             expanded.append(o.input_line)
     batches = BasicSweeper.split_arguments(parser.parse_overrides(expanded), max_batch_size)
+    if app.normalize is not None:
+        notes: dict[str, None] = {}
+        batches = [[_normalized(app, j, notes) for j in b] for b in batches]
+        for n in notes:
+            print(f"note: {n}", file=sys.stderr)
     seen: set[tuple] = set()
     return [[j for j in b if not (tuple(j) in seen or seen.add(tuple(j)))] for b in batches]
+
+
+def _normalized(app: App, job: list[str], notes: dict[str, None]) -> list[str]:
+    job, note = app.normalize(list(job))
+    if note:
+        notes.setdefault(note, None)
+    return job
 
 
 def _label(r: JobReturn, app: App) -> str:

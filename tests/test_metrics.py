@@ -234,6 +234,8 @@ def test_metric_terms_by_hand() -> None:
     assert num.tolist() == [1.0, 1.0, 0.5] and M.ratio(num, den) == pytest.approx(2.5 / 3)
     num, den = M.metric_terms("recovery", *args)
     assert num.tolist() == [1.0, 0.0] and den.tolist() == [1.0, 1.0]  # the reversed trials only
+    num, den = M.metric_cells("recovery", *args)  # every trial, the unreversed ones at (0, 0)
+    assert num.tolist() == [0.0, 1.0, 0.0] and den.tolist() == [0.0, 1.0, 1.0]
     assert M.metric_terms("recovery", "unstack", *args[1:]) is None
     with pytest.raises(ValueError, match="unknown metric"):
         M.metric_terms("speed", *args)
@@ -253,9 +255,67 @@ def test_disagreeing_seeds_widen_the_interval_beyond_wilson() -> None:
     assert est == 0.5 and (w_lo, w_hi) == pytest.approx((0.404, 0.596), abs=1e-3)
     assert hi - lo > 3 * (w_hi - w_lo)
     assert lo < 0.2 and hi > 0.8 and se > 0.2
-    # Two runs that agree (25/50 each) give an interval close to the per-trial one.
+    # Two runs that agree trial by trial (the same 25 of the same 50 scenes) carry no more
+    # information about the scenes than one: the interval is that of 25/50, not of 50/100.
     est, lo, hi, _ = M.seed_bootstrap([[_seed(25, 50), _seed(25, 50)]])
-    assert est == 0.5 and 0.8 < (hi - lo) / (w_hi - w_lo) < 1.25
+    one_lo, one_hi = M.wilson_interval(25, 50)
+    assert est == 0.5 and 0.85 < (hi - lo) / (one_hi - one_lo) < 1.15
+
+
+def test_seeds_share_scenes_so_copies_of_one_seed_do_not_narrow_the_interval() -> None:
+    # 50 scenes, one seed at 25/50. The same outcomes copied as three seeds is one run's evidence
+    # three times; resampling each copy's trials separately (the old two-level bootstrap) gave
+    # [0.43, 0.58] against one seed's [0.36, 0.64]. The crossed draw gives one seed's width.
+    one = M.seed_bootstrap([[_seed(25, 50)]])
+    three = M.seed_bootstrap([[_seed(25, 50)] * 3])
+    assert (three[2] - three[1]) == pytest.approx(one[2] - one[1], rel=0.12)
+    # Scene difficulty shared by seeds that otherwise differ: scenes 0-19 are solved by every
+    # seed, 20-39 by one of three, 40-49 by none. Shared hard scenes keep the interval as wide
+    # as the scene sample says: at least the width of a single seed with the mean rate.
+    seeds = []
+    for s in range(3):
+        ok = np.r_[np.ones(20), (np.arange(20) % 3 == s).astype(float), np.zeros(10)]
+        seeds.append((ok, np.ones(50)))
+    est, lo, hi, _ = M.seed_bootstrap([seeds])
+    k = round(est * 50)
+    assert est == pytest.approx((20 + 20 / 3) / 50, abs=0.01)
+    w_lo, w_hi = M.wilson_interval(k, 50)
+    assert hi - lo > 0.9 * (w_hi - w_lo)
+
+
+def test_crossed_bootstrap_aligns_seeds_by_scene_and_skips_non_counting_trials() -> None:
+    a, b = M.align_by_scene([([0, 2], (np.array([1.0, 0.0]), np.ones(2))),
+                             ([1, 2], (np.array([1.0, 1.0]), np.ones(2)))])
+    assert a[0].tolist() == [1, 0, 0] and a[1].tolist() == [1, 0, 1]  # scene 1 not run: (0, 0)
+    assert b[0].tolist() == [0, 1, 1] and b[1].tolist() == [0, 1, 1]
+    est, lo, hi, se = M.seed_bootstrap([[a, b]])
+    assert est == pytest.approx((0.5 + 1.0) / 2) and lo <= est <= hi and se > 0
+    with pytest.raises(ValueError, match="aligned by scene"):
+        M.seed_bootstrap([[_seed(1, 2), _seed(1, 3)]])
+    with pytest.raises(ValueError, match="twice"):
+        M.align_by_scene([([0, 0], (np.ones(2), np.ones(2)))])
+    # Recovery: 2 seeds, few reversed trials; replicates where a seed draws none still give an
+    # interval inside [0, 1].
+    r0 = (np.r_[1.0, np.zeros(19)], np.r_[1.0, 1.0, np.zeros(18)])
+    r1 = (np.zeros(20), np.r_[0.0, 0.0, 1.0, np.zeros(17)])
+    est, lo, hi, _ = M.seed_bootstrap([[r0, r1]])
+    assert est == pytest.approx(0.25) and 0.0 <= lo <= est <= hi <= 1.0
+
+
+def test_clustered_sign_test_is_mcnemar_for_one_seed_and_counts_scenes_otherwise() -> None:
+    a = np.array([1, 1, 1, 1, 1, 1, 0, 0, 1, 0], bool)
+    b = np.array([0, 0, 0, 0, 0, 1, 1, 0, 1, 0], bool)
+    _, _, p = M.mcnemar_exact(a, b)
+    assert M.clustered_sign_test(a.astype(int) - b.astype(int)) == pytest.approx(p, abs=1e-12)
+    # By hand: scenes with d = 3, 1, -1 (e.g. three seeds). Sum 3; of the 8 sign patterns the
+    # sums are +-5, +-3, +-3, +-1 (each pair), so P(|S| >= 3) = 6/8.
+    assert M.clustered_sign_test([3, 1, -1]) == pytest.approx(6 / 8)
+    # The same 6 A-only pairs as 6 scenes (p = 2/64) or as 2 scenes of 3 seeds (p = 2/4 = 0.5).
+    assert M.clustered_sign_test([1] * 6) == pytest.approx(2 / 64)
+    assert M.clustered_sign_test([3, 3]) == pytest.approx(0.5)
+    assert M.clustered_sign_test([0, 0]) == 1.0
+    with pytest.raises(ValueError, match="integers"):
+        M.clustered_sign_test([0.5])
 
 
 def test_seed_bootstrap_is_reproducible_and_contains_its_estimate() -> None:
@@ -276,6 +336,8 @@ def test_one_seed_bootstrap_matches_a_binomial_interval() -> None:
     assert all(math.isnan(v) for v in M.seed_bootstrap([[_seed(1, 1)]])[1:])
     with pytest.raises(ValueError, match="denominator"):
         M.seed_bootstrap([[(np.ones(2), np.zeros(2))]])
+    with pytest.raises(ValueError, match="denominator"):
+        M.seed_bootstrap([[(np.ones(2), -np.ones(2))]])
 
 
 def test_seed_sd_and_performance_profile_by_hand() -> None:

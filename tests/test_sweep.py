@@ -267,6 +267,21 @@ def test_hydra_syntax_expands_to_jobs():
     assert proc.returncode == 0 and "fold: all" in proc.stdout and "name: oracle" in proc.stdout, proc.stderr
 
 
+def test_methods_without_learned_parts_run_once_over_policy_seeds(capsys):
+    from ssr.sweep import APP
+    from ssr.sweeper import job_list
+
+    jobs = [j for b in job_list(["method=oracle,spot_q", "fold=row", "policy_seed=0,1,2"], APP) for j in b]
+    seeds = {m: sorted(j[-1] if m == "oracle" else j for j in jobs if f"method={m}" in j) for m in ("oracle", "spot_q")}
+    assert [j for j in jobs if "method=oracle" in j] == [["method=oracle", "fold=row", "policy_seed=0"]]
+    assert len(seeds["spot_q"]) == 3 and {j[-1] for j in seeds["spot_q"]} == {"policy_seed=0", "policy_seed=1",
+                                                                               "policy_seed=2"}
+    assert "oracle has no learned parts" in capsys.readouterr().err
+    # A plain seed-0 sweep is unchanged and says nothing.
+    assert job_list(["method=random", "fold=row"], APP) == [[["method=random", "fold=row"]]]
+    assert capsys.readouterr().err == ""
+
+
 def test_job_threads_follow_slurm_or_affinity(monkeypatch):
     from ssr import sweep as S
 

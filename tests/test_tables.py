@@ -415,6 +415,19 @@ def test_mcnemar_pairs_on_policy_seed() -> None:
     assert (row.pairs, row.seeds, row.b10, row.b01) == (6, 2, 1, 2)
 
 
+def test_paired_test_over_seeds_counts_scenes_not_pairs() -> None:
+    # ssr_ccd beats ssr_l2cd on the same 3 scenes with both seeds: 6 discordant pairs, but only
+    # 3 independent scenes. Pooled McNemar would say p = 2/64; the scene-level exact sign-flip
+    # test says 2/8. With one seed the two tests agree (2/8 for 3 of 3).
+    a = seeded_rows({0: [True] * 3, 1: [True] * 3}, "ssr_ccd")
+    b = seeded_rows({0: [False] * 3, 1: [False] * 3}, "ssr_l2cd")
+    row = tables.paired_comparisons(pd.DataFrame(a + b)).query("task == 'stack'").iloc[0]
+    assert (row.pairs, row.b10, row.b01) == (6, 6, 0)
+    assert row.p == pytest.approx(2 / 8)
+    one = tables.paired_comparisons(pd.DataFrame([r for r in a + b if r["policy_seed"] == 0]))
+    assert one.query("task == 'stack'").iloc[0].p == pytest.approx(2 / 8)
+
+
 def test_mcnemar_warns_about_trials_left_unpaired() -> None:
     # ssr_ccd has policy seeds 0 and 1, ssr_l2cd only seed 0: the paired test can use seed 0 only,
     # and says so instead of silently leaving seed 1's trials out. ssr_ccd's shifted-env trials

@@ -127,3 +127,12 @@ def table4_values(method: str) -> dict[str, Optional[float]]:
 def table5_values(task: str) -> dict[str, Optional[float]]:
     """The paper's Table 5 row for a task or "average" (all None when unknown)."""
     return dict(TABLE5.get(task, dict.fromkeys(TABLE5_KEYS)))
+
+
+# The orderings between methods that the paper's Table 2 shows (issue 10 checks each per training
+# seed): (better, relation, worse, tasks). ">=" lets a tie hold.
+ORDERINGS: tuple[tuple[str, str, str, tuple[str, ...]], ...] = (
+    ("ssr_ccd", ">", "ssr_l2cd", ("stack", "row", "unstack", "vertical_square")),
+    ("ssr_ccd", ">", "transporter", ("row", "vertical_square")),
+    ("transporter", ">=", "ssr_ccd", ("unstack",)),
+)

@@ -18,20 +18,23 @@ from typing import Callable, Sequence
 import pandas as pd
 
 from analysis import metrics, paper
+from analysis.orderings import display_orderings
 
 EXT = {"markdown": "md", "latex": "tex", "csv": "csv", "json": "json"}
-SHOWN = ("table2", "table4", "table4_costs", "table5", "comparisons")
+SHOWN = ("table2", "table4", "table4_costs", "table5", "comparisons", "orderings")
+OPTIONAL = ("comparisons", "orderings")  # not written when empty
 LONG_COLUMNS = ("table", "method", "fold", "env", "profile", "policy_seed", "metric", "value",
                 "ci_low", "ci_high", "paper")
 TITLES = {
     "table2": "Table 2: per-task test metrics",
     "table4": "Table 4 (results): averages over tasks (means of the per-task values; one seed: "
               "progress SE = sqrt(sum SE_t^2)/T, Wilson interval at n = all trials; several "
-              "seeds: seed-then-trial bootstrap)",
+              "seeds: crossed seed x scene bootstrap)",
     "table4_costs": "Table 4 (costs): training and annotation costs (means over trials) and "
                     "efficiency",
     "table5": "Table 5: SSR-CCD off the nominal sim (real / sim-to-real proxy)",
     "comparisons": "Paired exact tests on success: McNemar, by scene with several seeds (Holm-adjusted)",
+    "orderings": "The paper's orderings between methods, per policy seed (sim success, same scenes)",
 }
 _RESULT_METRICS = ("trials", "successes", "seeds", "success_rate", "action_efficiency",
                    "progress", "progress_se", "recovery", "reversal_trials", "recovered", "tie_rate")
@@ -145,6 +148,8 @@ def shown_frame(tables: dict[str, pd.DataFrame], name: str) -> pd.DataFrame:
     df = tables["table4" if name == "table4_costs" else name]
     if df.empty:
         return pd.DataFrame()
+    if name == "orderings":
+        return display_orderings(df)
     return display_comparisons(df) if name == "comparisons" else display_table(df, name)
 
 
@@ -234,7 +239,8 @@ def json_document(tables: dict[str, pd.DataFrame], notes: Sequence[str] = ()) ->
     """Every numeric row of every table, the comparisons, the profiles seen and the warnings."""
     profiles = sorted(set(tables["table2"]["profile"])) if not tables["table2"].empty else []
     doc = {"profiles": profiles, "warnings": list(notes)}
-    doc |= {n: records(tables[n]) for n in ("table2", "table4", "table5", "comparisons")}
+    doc |= {n: records(tables[n]) for n in ("table2", "table4", "table5", "comparisons", "orderings")
+            if n in tables}
     return doc
 
 
@@ -249,7 +255,7 @@ def document(tables: dict[str, pd.DataFrame], fmt: str, notes: Sequence[str] = (
     if fmt == "latex":
         head = "% Tables for \\usepackage{booktabs}\n" + head
     parts = [f"{mark} {TITLES[n]}\n{render(shown_frame(tables, n), fmt)}\n" for n in SHOWN
-             if n != "comparisons" or not tables["comparisons"].empty]
+             if n not in OPTIONAL or not tables.get(n, pd.DataFrame()).empty]
     return head + "".join(parts)
 
 
@@ -260,7 +266,8 @@ def write_files(tables: dict[str, pd.DataFrame], fmt: str, out: Path, text: str)
     if fmt == "csv":
         return paths
     for n in SHOWN:
-        if (n == "comparisons" and tables[n].empty) or (fmt == "json" and n == "table4_costs"):
+        if (n in OPTIONAL and tables.get(n, pd.DataFrame()).empty) or \
+                (fmt == "json" and n == "table4_costs"):
             continue  # json: table4.json already holds the cost columns
         path = out / f"{n}.{EXT[fmt]}"
         if fmt == "json":

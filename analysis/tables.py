@@ -33,7 +33,7 @@ if __package__ in (None, ""):  # run as a script: import from the repo root, not
 
 import pandas as pd  # noqa: E402
 
-from analysis import metrics, paper, render, summary  # noqa: E402
+from analysis import metrics, orderings, paper, render, summary  # noqa: E402
 from analysis.io import (AnalysisWarning, TrialDataError, UNKNOWN_PROFILE,  # noqa: E402
                          default_runs_dir, load_trials, validate_trials, warn)
 
@@ -198,7 +198,7 @@ def build_all(trials: pd.DataFrame) -> dict[str, pd.DataFrame]:
     trials = validate_trials(trials)
     t2 = build_table2(trials)
     return {"table2": t2, "table4": build_table4(trials), "table5": build_table5(trials, t2),
-            "comparisons": paired_comparisons(trials)}
+            "comparisons": paired_comparisons(trials), "orderings": orderings.build_orderings(trials)}
 
 
 def _parse(argv: Optional[Sequence[str]]) -> argparse.Namespace:

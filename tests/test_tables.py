@@ -616,3 +616,25 @@ def test_tie_rate_pools_tied_over_pair_decisions():
     assert tie_rate(rows) == pytest.approx(3 / 20)
     assert math.isnan(tie_rate(pd.DataFrame({"success": [True]})))           # older rows: no column
     assert math.isnan(tie_rate(pd.DataFrame({"tied_decisions": [0], "pair_decisions": [0]})))
+
+
+def test_paper_orderings_are_checked_per_seed() -> None:
+    # Row: ssr_ccd beats transporter with seed 0 (3 vs 1 of 4) and loses with seed 1 (1 vs 2);
+    # on the seed mean (0.5 vs 0.375) it still holds. Unstack: transporter >= ssr_ccd, a tie holds.
+    rows = (seeded_rows({0: [1, 1, 1, 0], 1: [1, 0, 0, 0]}, "ssr_ccd", "row")
+            + seeded_rows({0: [1, 0, 0, 0], 1: [1, 1, 0, 0]}, "transporter", "row")
+            + seeded_rows({0: [1, 1]}, "ssr_ccd", "unstack")
+            + seeded_rows({0: [1, 1]}, "transporter", "unstack"))
+    for r in rows:
+        r["success"] = bool(r["success"])
+    out = tables.build_all(pd.DataFrame(rows))["orderings"]
+    row = out[(out.task == "row")].iloc[0]
+    assert row.ordering == "ssr_ccd > transporter" and row.seeds == [0, 1]
+    assert (row.successes_a, row.successes_b, row.holds) == ([3, 1], [1, 2], [True, False])
+    assert not row.holds_every_seed and row.holds_on_mean
+    assert (row.paper_a, row.paper_b) == (0.30, 0.02)
+    un = out[out.task == "unstack"].iloc[0]
+    assert un.ordering == "transporter >= ssr_ccd" and un.holds == [True] and un.holds_every_seed
+    assert set(out.task) == {"row", "unstack"}  # no ssr_l2cd rows: its orderings are skipped
+    shown = render.shown_frame({"orderings": out}, "orderings")
+    assert shown.iloc[0]["Per seed (successes)"] == "s0: 3 vs 1 of 4 (holds); s1: 1 vs 2 of 4 (FAILS)"

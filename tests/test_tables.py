@@ -63,7 +63,7 @@ def test_json_from_index_and_csv(tmp_path: Path, capsys) -> None:
                            "--out", str(tmp_path / "out")], capsys)
     assert rc == 0
     doc = json.loads(out)
-    assert set(doc) == {"profiles", "warnings", "table2", "table4", "table5", "comparisons"}
+    assert set(doc) == {"profiles", "warnings", "table2", "table4", "table5", "comparisons", "orderings"}
     assert doc["profiles"] == ["unknown"] and doc["warnings"] == []
     assert {(c["method_b"], c["task"]) for c in doc["comparisons"]} == {
         ("ssr_l2cd", "stack"), ("ssr_l2cd", "unstack"), ("ssr_l2cd", "all")}
@@ -604,7 +604,7 @@ def test_committed_cpu_results_still_build(tmp_path, capsys) -> None:
                       "progress", "progress_se", "recovery"):
                 assert ours[key(r)][m] == pytest.approx(r[m], abs=1e-12), (name, key(r), m)
     assert sorted(os.listdir(tmp_path)) == sorted(
-        ["tables.json", "table2.json", "table4.json", "table5.json", "comparisons.json",
+        ["tables.json", "table2.json", "table4.json", "table5.json", "comparisons.json", "orderings.json",
          "figure6.png", "profiles.png"])
 
 

@@ -184,6 +184,7 @@ def validate_trials(df: pd.DataFrame, source: str = "trials") -> pd.DataFrame:
         _fail(source, "max_progress", out.loc[out["success"] & (out["max_progress"] < 4),
                                               "max_progress"], "4 on every successful trial")
     _fix_reversals(out, source)
+    _discount_topples(out)
     dup = out.duplicated(list(KEY), keep=False)
     if dup.any():
         keys = out.loc[dup, list(KEY)].drop_duplicates().head(5).to_dict("records")
@@ -191,6 +192,29 @@ def validate_trials(df: pd.DataFrame, source: str = "trials") -> pd.DataFrame:
                              f"{keys}; pass each sweep's results only once, and give each "
                              "training run its own policy_seed")
     return out
+
+
+TOPPLE = "topple"
+
+
+def _discount_topples(out: pd.DataFrame) -> None:
+    """A trial that ended in a topple (unstack) keeps the progress it had before the topple.
+
+    A toppled tower reads as "unstacked" (height 1, progress 4) to the progress measure, so the
+    raw maximum would credit the topple itself. The original ends such a test trial and its
+    statistics special-case "a height of 4 logged after a topple" (good_robot.md §7); here the
+    last action's progress is left out of max_progress (the initial progress, when the row has
+    it, counts; else 1). Records keep the raw value; only the tables use this one.
+    """
+    if "end_reason" not in out.columns:
+        return
+    topple = out["end_reason"].astype(str) == TOPPLE
+    if not topple.any():
+        return
+    start = (pd.to_numeric(out["initial_progress"], errors="coerce").fillna(1).astype(int)
+             if "initial_progress" in out.columns else pd.Series(1, index=out.index))
+    before = [max([int(start[i]), *out.at[i, "progress_seq"][:-1]]) for i in out.index[topple]]
+    out.loc[topple, "max_progress"] = before
 
 
 def _fix_reversals(out: pd.DataFrame, source: str) -> None:

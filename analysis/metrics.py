@@ -9,6 +9,8 @@ table cell. All rates are fractions in [0, 1]. Conventions chosen here:
 - sample efficiency with 0 annotated actions is NaN (undefined), not inf.
 - Wilson bounds are clamped to [0, p] and [p, 1], so an interval never excludes its estimate
   (at 0 or n of n successes rounding would put a bound a hair outside).
+- A trial that ended in a topple (unstack) is scored with the progress it had before the topple
+  (``analysis.io`` discounts the toppling action when it validates rows).
 - Every rate metric is a ratio of per-trial sums (:func:`metric_terms`): success and progress
   are means, action efficiency is sum(ideal) / sum(max(n_actions, ideal)), recovery is the mean
   success of the trials that reversed.

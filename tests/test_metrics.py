@@ -383,3 +383,18 @@ def test_metrics_is_pure_and_below_io() -> None:
     assert roots <= {"__future__", "math", "warnings", "typing", "numpy", "scipy"}, roots
     assert "analysis.metrics" in _imports("io")
     assert not {"analysis.summary", "analysis.tables"} & _imports("io")
+
+
+def test_a_topple_earns_no_progress() -> None:
+    # Unstack from a full tower (progress 1): one block off (2), then a topple reads as fully
+    # unstacked (4). The table counts the progress before the topple; other end reasons keep
+    # the maximum, and rows without end_reason are unchanged.
+    rows = pd.DataFrame([trial("ssr_ccd", "unstack", [2, 2, 4], False, 0, end_reason="topple",
+                               initial_progress=1),
+                         trial("ssr_ccd", "unstack", [2], False, 1, end_reason="topple",
+                               initial_progress=1),
+                         trial("ssr_ccd", "unstack", [2, 3, 4], True, 2, end_reason="success",
+                               initial_progress=1)])
+    out = validate_trials(rows)
+    assert out["max_progress"].tolist() == [2, 1, 4]
+    assert validate_trials(rows.drop(columns=["end_reason"]))["max_progress"].tolist() == [4, 2, 4]

@@ -3,7 +3,7 @@
     python analysis/switches.py BASE_RUNS SWITCH_RUNS [SWITCH_RUNS ...] [--method ssr_ccd]
 
 BASE_RUNS is a sweep folder with the default protocol; each SWITCH_RUNS folder holds the same
-method run with one switch flipped (its name labels the row). Trials are paired on (fold, env,
+method run with one switch flipped (its name labels the row). Trials are paired on (profile, fold, env,
 policy_seed, trial), i.e. on identical scenes, and only pairs present in both count. Prints one
 markdown table: per task, successes default -> switched, and the exact McNemar p-value pooled
 over tasks.
@@ -21,7 +21,7 @@ from analysis import metrics  # noqa: E402
 from analysis.io import load_trials  # noqa: E402
 
 TASKS = ("stack", "row", "unstack", "vertical_square")
-PAIR_KEY = ["fold", "env", "policy_seed", "trial"]
+PAIR_KEY = ["profile", "fold", "env", "policy_seed", "trial"]
 
 
 def paired_effect(base, switched, method: str) -> dict:

@@ -5,8 +5,8 @@ import pytest
 from analysis.switches import paired_effect
 
 
-def _rows(successes, fold="row", method="ssr_ccd"):
-    return pd.DataFrame({"method": method, "fold": fold, "env": "sim", "policy_seed": 0,
+def _rows(successes, fold="row", method="ssr_ccd", profile="cpu"):
+    return pd.DataFrame({"method": method, "fold": fold, "env": "sim", "policy_seed": 0, "profile": profile,
                          "trial": range(len(successes)), "success": successes})
 
 
@@ -17,3 +17,5 @@ def test_pairs_on_scene_and_counts_discordant_trials():
     assert eff["pairs"] == 4 and eff["tasks"] == {"row": (4, 2, 2)}
     b01, b10, p = eff["mcnemar"]
     assert (b01, b10) == (1, 1) and p == pytest.approx(1.0)
+    # The same trial indices of another profile are other scenes: never paired.
+    assert paired_effect(base, _rows([True] * 4, profile="smoke"), "ssr_ccd")["pairs"] == 0

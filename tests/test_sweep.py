@@ -300,29 +300,35 @@ def test_job_threads_follow_slurm_or_affinity(monkeypatch):
 
 def test_one_failing_job_does_not_stop_the_others(tmp_path):
     out = tmp_path / "runs"
-    proc = sweep("method=spot_q,oracle", "fold=row", "policy_seed=1", "trials=1", *SMOKE, f"out={out}", check=False)
+    proc = sweep("method=spot_q,oracle", "fold=stack", "policy_seed=1", "trials=1", *SMOKE, f"out={out}", check=False)
     assert proc.returncode == 1
-    assert read_trial_summary(trial_path(out, "oracle", "row", 0, policy_seed=1))["policy_seed"] == 1
+    # oracle has no learned parts: it runs once, at policy_seed 0, and says so.
+    assert read_trial_summary(trial_path(out, "oracle", "stack", 0, policy_seed=0))["policy_seed"] == 0
     assert "oracle    1/1 [0.21, 1.00]" in proc.stdout
     lines = errors(proc)
-    assert lines[0] == "1 of 2 jobs failed (the others ran to the end):"
-    assert lines[1].startswith("  spot_q/row/s1: checkpoint ") and "spotq-row-s1.pt not found" in lines[1]
-    assert lines[1].endswith("python -m ssr.pretrain task=row profile=smoke seed=1") and len(lines) == 2
+    assert lines[0].startswith("note: oracle has no learned parts")
+    assert lines[1] == "1 of 2 jobs failed (the others ran to the end):"
+    assert lines[2].startswith("  spot_q/stack/s1: checkpoint ") and "spotq-stack-s1.pt not found" in lines[2]
+    assert lines[2].endswith("python -m ssr.pretrain task=stack profile=smoke seed=1") and len(lines) == 3
 
 
 def test_policy_seeds_sweep_into_their_own_folders(tmp_path):
-    """oracle and random ignore the policy seed, so the shipped seed-0 smoke checkpoints suffice."""
+    """spot_q on row has smoke checkpoints for seeds 0 and 1 (checkpoints/smoke/spotq-row-s{0,1}.pt);
+    oracle has no learned parts and runs once."""
+    from analysis import tables
     from analysis.io import load_trials
 
     out = tmp_path / "runs"
-    proc = sweep("method=choice(oracle,random)", "fold=glob(r*)", "policy_seed=0,1", "trials=2", *SMOKE, f"out={out}")
+    proc = sweep("method=choice(spot_q,oracle)", "fold=glob(r*)", "policy_seed=0,1", "trials=2", *SMOKE, f"out={out}")
     assert sorted(p.relative_to(out).as_posix() for p in record_files(out)) == [
-        f"{m}/row/s{k}/trial_00{t}.mcap" for m in ("oracle", "random") for k in (0, 1) for t in (0, 1)]
+        f"{m}/row/s{k}/trial_00{t}.mcap" for m, k in (("oracle", 0), ("spot_q", 0), ("spot_q", 1)) for t in (0, 1)]
     df = load_trials([out])
-    assert len(df) == 8 and set(df["policy_seed"]) == {0, 1}
+    assert len(df) == 6 and set(df["policy_seed"]) == {0, 1}
     assert df.groupby("trial")["seed"].nunique().eq(1).all()                # seeds never change the scene
-    assert df.groupby(["method", "trial"])["progress_seq"].apply(lambda s: s.map(tuple).nunique()).eq(1).all()
-    assert "oracle s0" in proc.stdout and "random s1" in proc.stdout
+    assert "spot_q s0" in proc.stdout and "spot_q s1" in proc.stdout
+    t2 = tables.build_table2(df).set_index("method")
+    assert t2.loc["spot_q", "seeds"] == 2 and t2.loc["oracle", "seeds"] == 1
+    assert set(t2.loc["spot_q", "seed_values"]) == {"0", "1"}
 
 
 def test_ctrl_c_is_one_line_saying_how_to_resume(tmp_path):

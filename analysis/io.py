@@ -176,7 +176,9 @@ def validate_trials(df: pd.DataFrame, source: str = "trials") -> pd.DataFrame:
         shown = out.loc[bad].apply(lambda r: f"{list(r['progress_seq'])} with n_actions="
                                    f"{r['n_actions']}", axis=1)
         _fail(source, "progress_seq", shown, "one progress value per action (length == n_actions)")
-    seq_max = out["progress_seq"].map(lambda v: max(v, default=1))
+    topple = _topples(out)
+    counted = [v[:-1] if t else v for v, t in zip(out["progress_seq"], topple)]
+    seq_max = pd.Series([max(v, default=1) for v in counted], index=out.index)
     if (seq_max > out["max_progress"]).any():
         _fail(source, "max_progress", out.loc[seq_max > out["max_progress"], "max_progress"],
               "max_progress >= every value in progress_seq")
@@ -197,6 +199,13 @@ def validate_trials(df: pd.DataFrame, source: str = "trials") -> pd.DataFrame:
 TOPPLE = "topple"
 
 
+def _topples(out: pd.DataFrame) -> pd.Series:
+    """(rows,) bool: the trial ended in a topple (False where no end_reason is recorded)."""
+    if "end_reason" not in out.columns:
+        return pd.Series(False, index=out.index)
+    return out["end_reason"].astype(str) == TOPPLE
+
+
 def _discount_topples(out: pd.DataFrame) -> None:
     """A trial that ended in a topple (unstack) keeps the progress it had before the topple.
 
@@ -204,11 +213,10 @@ def _discount_topples(out: pd.DataFrame) -> None:
     raw maximum would credit the topple itself. The original ends such a test trial and its
     statistics special-case "a height of 4 logged after a topple" (good_robot.md §7); here the
     last action's progress is left out of max_progress (the initial progress, when the row has
-    it, counts; else 1). Records keep the raw value; only the tables use this one.
+    it, counts; else 1). Records keep the raw value; only the tables use this one. Idempotent:
+    validating validated rows again gives the same values.
     """
-    if "end_reason" not in out.columns:
-        return
-    topple = out["end_reason"].astype(str) == TOPPLE
+    topple = _topples(out)
     if not topple.any():
         return
     start = (pd.to_numeric(out["initial_progress"], errors="coerce").fillna(1).astype(int)

@@ -397,4 +397,5 @@ def test_a_topple_earns_no_progress() -> None:
                                initial_progress=1)])
     out = validate_trials(rows)
     assert out["max_progress"].tolist() == [2, 1, 4]
+    assert validate_trials(out)["max_progress"].tolist() == [2, 1, 4]  # validated twice: the same
     assert validate_trials(rows.drop(columns=["end_reason"]))["max_progress"].tolist() == [4, 2, 4]

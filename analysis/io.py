@@ -186,7 +186,7 @@ def validate_trials(df: pd.DataFrame, source: str = "trials") -> pd.DataFrame:
         _fail(source, "max_progress", out.loc[out["success"] & (out["max_progress"] < 4),
                                               "max_progress"], "4 on every successful trial")
     _fix_reversals(out, source)
-    _discount_topples(out)
+    _discount_topples(out, topple)
     dup = out.duplicated(list(KEY), keep=False)
     if dup.any():
         keys = out.loc[dup, list(KEY)].drop_duplicates().head(5).to_dict("records")
@@ -206,7 +206,7 @@ def _topples(out: pd.DataFrame) -> pd.Series:
     return out["end_reason"].astype(str) == TOPPLE
 
 
-def _discount_topples(out: pd.DataFrame) -> None:
+def _discount_topples(out: pd.DataFrame, topple: pd.Series) -> None:
     """A trial that ended in a topple (unstack) keeps the progress it had before the topple.
 
     A toppled tower reads as "unstacked" (height 1, progress 4) to the progress measure, so the
@@ -214,9 +214,8 @@ def _discount_topples(out: pd.DataFrame) -> None:
     statistics special-case "a height of 4 logged after a topple" (good_robot.md §7); here the
     last action's progress is left out of max_progress (the initial progress, when the row has
     it, counts; else 1). Records keep the raw value; only the tables use this one. Idempotent:
-    validating validated rows again gives the same values.
+    validating validated rows again gives the same values. ``topple``: :func:`_topples` of out.
     """
-    topple = _topples(out)
     if not topple.any():
         return
     start = (pd.to_numeric(out["initial_progress"], errors="coerce").fillna(1).astype(int)

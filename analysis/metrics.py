@@ -248,7 +248,7 @@ def metric_cells(metric: str, task: str, success: Sequence[bool], n_actions: Seq
     """
     s = _bool_array(success, "success")
     if s.size == 0:
-        raise ValueError("metric_terms needs at least one trial")
+        raise ValueError("metric_cells needs at least one trial")
     ones = np.ones(s.size)
     if metric == "success_rate":
         return s.astype(float), ones
@@ -272,9 +272,11 @@ def metric_terms(metric: str, task: str, success: Sequence[bool], n_actions: Seq
     :func:`metric_cells` that count (den > 0; for recovery the reversed ones), (n,) with n >= 1.
     """
     cells = metric_cells(metric, task, success, n_actions, ideal, max_progress, had_reversal)
-    if cells is None:
-        return None
-    num, den = cells
+    return None if cells is None else counting(*cells)
+
+
+def counting(num: np.ndarray, den: np.ndarray) -> Terms:
+    """The entries of per-trial (num, den) that count (den > 0), (n,) each."""
     keep = den > 0
     return num[keep], den[keep]
 
@@ -352,7 +354,7 @@ def seed_bootstrap(strata: Strata, confidence: float = 0.95, n_resamples: int = 
     est = seed_estimate(strata)
     if any(c.shape[1] > 1 for c in cubes):
         return _crossed_bootstrap(cubes, est, confidence, n_resamples, seed)
-    terms = [(c[0, 0][c[1, 0] > 0], c[1, 0][c[1, 0] > 0]) for c in cubes]
+    terms = [counting(c[0, 0], c[1, 0]) for c in cubes]
     varied = [t for t, (n, _) in enumerate(terms) if n.size > 1]
     if not varied:  # single trials: nothing to resample
         return est, math.nan, math.nan, math.nan

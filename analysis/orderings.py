@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import operator
 
+import numpy as np
 import pandas as pd
 
 from analysis import paper
@@ -27,20 +28,19 @@ def build_orderings(trials: pd.DataFrame, sim_env: str = "sim") -> pd.DataFrame:
     rows = []
     for profile, pg in df.groupby("profile", sort=False):
         counts = pg.groupby(["method", "task", "policy_seed"])["success"].agg(["sum", "size"])
+        ran = set(counts.index.droplevel(2))
         for a, rel, b, tasks in paper.ORDERINGS:
             for task in tasks:
-                if (a, task) not in counts.index.droplevel(2) or \
-                        (b, task) not in counts.index.droplevel(2):
+                if (a, task) not in ran or (b, task) not in ran:
                     continue
                 ca, cb = counts.loc[(a, task)], counts.loc[(b, task)]
                 seeds = sorted(set(ca.index) & set(cb.index))
                 if not seeds:
                     continue
-                ka = [int(ca.loc[s, "sum"]) for s in seeds]
-                kb = [int(cb.loc[s, "sum"]) for s in seeds]
-                n = [int(min(ca.loc[s, "size"], cb.loc[s, "size"])) for s in seeds]
-                rate_a = [k / int(ca.loc[s, "size"]) for k, s in zip(ka, seeds)]
-                rate_b = [k / int(cb.loc[s, "size"]) for k, s in zip(kb, seeds)]
+                ca, cb = ca.loc[seeds], cb.loc[seeds]
+                ka, kb = ca["sum"].astype(int).tolist(), cb["sum"].astype(int).tolist()
+                n = [int(x) for x in np.minimum(ca["size"], cb["size"])]
+                rate_a, rate_b = (ca["sum"] / ca["size"]).tolist(), (cb["sum"] / cb["size"]).tolist()
                 holds = [bool(_OPS[rel](x, y)) for x, y in zip(rate_a, rate_b)]
                 mean_a, mean_b = sum(rate_a) / len(seeds), sum(rate_b) / len(seeds)
                 rows.append(dict(

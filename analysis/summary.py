@@ -76,11 +76,11 @@ def summarize_group(by_task: dict[str, pd.DataFrame]) -> dict:
     """
     if not by_task or any(g.empty for g in by_task.values()):
         raise ValueError("summarize_group needs at least one task with trial rows")
-    per = {t: {int(s): _terms(gs, t) for s, gs in g.groupby("policy_seed", sort=True)}
-           for t, g in by_task.items()}
-    trial_ids = {t: {int(s): gs["trial"].to_numpy(int) for s, gs in g.groupby("policy_seed",
-                                                                               sort=True)}
-                 for t, g in by_task.items()}
+    by_seed = {t: {int(s): gs for s, gs in g.groupby("policy_seed", sort=True)}
+               for t, g in by_task.items()}
+    per = {t: {s: _terms(gs, t) for s, gs in seeds.items()} for t, seeds in by_seed.items()}
+    trial_ids = {t: {s: gs["trial"].to_numpy(int) for s, gs in seeds.items()}
+                 for t, seeds in by_seed.items()}
     multi = any(len(seeds) > 1 for seeds in per.values())
     allrows = pd.concat(by_task.values())
     n, k = len(allrows), int(allrows["success"].sum())

@@ -151,9 +151,8 @@ def paired_comparisons(trials: pd.DataFrame) -> pd.DataFrame:
         groups += [(pr, e, "all", g) for (pr, e), g in pairs.groupby(["profile", "env"],
                                                                      sort=False)]
         for pr, e, t, g in groups:
-            b01, b10, _ = metrics.mcnemar_exact(g["success_a"].to_numpy(),
-                                                g["success_b"].to_numpy())
-            a_only = g["success_a"].astype(int) - g["success_b"].astype(int)
+            a_only = g["success_a"].astype(int) - g["success_b"].astype(int)  # +1, 0 or -1
+            b10, b01 = int((a_only == 1).sum()), int((a_only == -1).sum())
             p = metrics.clustered_sign_test(a_only.groupby([g["task"], g["trial"]]).sum()
                                             .to_numpy(int))
             rows.append(dict(method_a=a, method_b=b, profile=pr, env=e, task=t, pairs=len(g),

@@ -27,8 +27,15 @@ last bits between thread counts then give the same argmin, and only genuinely eq
 Ties go to the lowest flat index (``torch.argmin`` returns the first minimum) within a map, and
 to the first pair in (policy, demo) order across pairs (:func:`select_pair`, ``tie_break="first"``,
 the original's ``np.argmin``); ``tie_break="l2cd"`` breaks exact CCD ties by the pairs' L2CD.
-The reference (:func:`f_corr_full`) and batched (:func:`f_corr_batched`) forms run the same
-per-pair code on the same (A, D) views, so they agree bit for bit.
+The reference (:func:`f_corr_full`) and batched (:func:`f_corr_batched`, :func:`f_corr_maps`)
+forms run the same per-pair code on the same (A, D) views, so they agree bit for bit.
+
+Speed (``python -m ssr.bench ssr``): the exact float64 map over all A actions is never built.
+:func:`near_argmin` scores every action with one matmul in the ASEs' own dtype,
+``||H||^2 - 2 H h + ||h||^2`` (row norms cached per :class:`ASEMap`), bounds that score's
+rounding error rigorously, and recomputes in float64 (:func:`sq_dists`) only the actions that
+could be the quantised minimum or set the quantisation scale (the map's maximum). The result is
+the reference's, bit for bit (``tests/test_correspond.py`` checks random and tie-heavy maps).
 """
 from __future__ import annotations
 
@@ -89,6 +96,23 @@ def sq_dists(H: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
     diff = H.to(torch.float64) - h.to(torch.float64)
     diff.mul_(diff)
     return diff.sum(dim=-1)
+
+
+class ASEMap:
+    """One frame's ASEs for one primitive: ``H`` (A, D) contiguous, and ``sqnorm`` (A,), the
+    squared row norms in H's dtype, computed once (a demo frame's map serves a whole trial)."""
+
+    __slots__ = ("H", "sqnorm")
+
+    def __init__(self, H: torch.Tensor):
+        if H.ndim != 2:
+            raise ValueError(f"an ASE map is (A, D), got shape {tuple(H.shape)}")
+        self.H = H.contiguous()
+        self.sqnorm = torch.linalg.vector_norm(self.H, dim=1).square_()
+
+    @property
+    def shape(self) -> torch.Size:
+        return self.H.shape
 
 
 def quantise(d: torch.Tensor) -> torch.Tensor:
@@ -192,19 +216,74 @@ def _argmin(d: torch.Tensor, valid: torch.Tensor | None, side: str) -> tuple[int
     return i, d[i]
 
 
+_FAST_MAX_FRACTION = 0.25   # more candidates than this fraction of A: the exact map is cheaper
+
+
+def near_argmin(M: ASEMap, h: torch.Tensor, valid: torch.Tensor | None, side: str) -> tuple[int, torch.Tensor]:
+    """``_argmin(sq_dists(M.H, h), valid, side)``, bit for bit, without the full float64 map.
+
+    The matmul score ``s = ||H_a||^2 - 2 H_a . h + ||h||^2`` in H's dtype differs from the exact
+    squared distance by at most ``e_a = 2 (D + 2) u (||H_a|| + ||h||)^2`` (u: the dtype's unit
+    roundoff plus float64's, which covers the reference's own rounding; a factor 2 of slack over
+    the standard dot-product bound, valid for any summation order). The quantised argmin can
+    only be an action with ``s_a - e_a <= min(s + e) + 2 q`` (q: an upper bound on the
+    quantum), and the map's maximum, which sets the quantum, only one with
+    ``s_a + e_a >= max(s - e)``; those few are recomputed exactly with :func:`sq_dists` and the
+    reference's rule is applied to them.
+    """
+    H = M.H
+    A, D = H.shape
+    h = h.to(H.dtype)
+    h64 = h.to(torch.float64)
+    hn = float(h64 @ h64)
+    s = (M.sqnorm.to(torch.float64) - 2.0 * (H @ h).to(torch.float64)).add_(hn)
+    if not bool(torch.isfinite(s).all()) or not math.isfinite(hn):
+        return _argmin(sq_dists(H, h), valid, side)   # overflow or NaN: the reference's messages
+    u = torch.finfo(H.dtype).eps / 2 + 2.0 ** -53
+    err = (M.sqnorm.to(torch.float64).sqrt_().add_(math.sqrt(hn))).square_().mul_(2 * (D + 2) * u)
+    lo, hi = s - err, s + err
+    if valid is not None:
+        lo_v, hi_v = lo[valid], hi[valid]
+    else:
+        lo_v, hi_v = lo, hi
+    q_up = SCORE_RTOL * max(float(hi_v.max()), 1e-300)
+    near_min = lo <= float(hi_v.min()) + 2 * q_up
+    near_max = hi >= float(lo_v.max())
+    if valid is not None:
+        near_min &= valid
+        near_max &= valid
+    idx = torch.nonzero(near_min | near_max).squeeze(1)        # ascending flat indices
+    if idx.numel() > _FAST_MAX_FRACTION * A:
+        return _argmin(sq_dists(H, h), valid, side)
+    exact = sq_dists(H[idx], h)                                  # bit-equal to the full map's entries
+    scale = float(exact[near_max[idx]].max())
+    mins = near_min[idx]
+    qz = torch.round(exact[mins] / (SCORE_RTOL * max(scale, 1e-300)))
+    j = int(torch.argmin(qz))                                   # first minimum = lowest flat index
+    pos = torch.nonzero(mins).squeeze(1)[j]
+    return int(idx[pos]), exact[pos]
+
+
 def _metric(xy: np.ndarray, i: int, j: int) -> float:
     return math.hypot(xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1])
 
 
-def _pair(H_d, a_d, H_l, xy, mode, valid_d, valid_l, ccd_reference, sigma, grid) -> CorrResult:
-    """Alg. 2 on one validated pair: H_d, H_l (A, D) same dtype; masks (A,) bool or None."""
-    d_l = _smooth(sq_dists(H_l, H_d[a_d]), sigma, grid)
-    a_l, d_min = _argmin(d_l, valid_l, "live")
+def _nearest(M: ASEMap, h: torch.Tensor, valid, side: str, sigma: float, grid, exact: bool):
+    """(index, squared distance) of the quantised argmin of ``||M.H[a] - h||^2`` over valid a."""
+    if sigma > 0 or exact:
+        return _argmin(_smooth(sq_dists(M.H, h), sigma, grid), valid, side)
+    return near_argmin(M, h, valid, side)
+
+
+def _pair(H_d: ASEMap, a_d, H_l: ASEMap, xy, mode, valid_d, valid_l, ccd_reference, sigma, grid,
+          exact: bool = False) -> CorrResult:
+    """Alg. 2 on one validated pair: H_d, H_l (A, D) maps of one dtype; masks (A,) bool or None.
+    ``exact`` builds the full float64 maps (the reference the fast path is tested against)."""
+    a_l, d_min = _nearest(H_l, H_d.H[a_d], valid_l, "live", sigma, grid, exact)
     l2cd = float(torch.sqrt(d_min))
     if mode == "l2cd":
         return CorrResult(a_l=a_l, a_rematch=None, l2cd=l2cd, ccd=None, delta=l2cd)
-    d_r = _smooth(sq_dists(H_d, H_l[a_l]), sigma, grid)
-    a_rematch, _ = _argmin(d_r, valid_d, "demo")
+    a_rematch, _ = _nearest(H_d, H_l.H[a_l], valid_d, "demo", sigma, grid, exact)
     ref = a_d if ccd_reference == "demo_action" else a_l
     ccd = _metric(xy, ref, a_rematch)
     return CorrResult(a_l=a_l, a_rematch=a_rematch, l2cd=l2cd, ccd=ccd, delta=ccd)
@@ -213,12 +292,14 @@ def _pair(H_d, a_d, H_l, xy, mode, valid_d, valid_l, ccd_reference, sigma, grid)
 # ----------------------------------------------------------------------------- public API
 def f_corr_full(H_d: ArrayLike, a_d: int, H_l: ArrayLike, xy, mode: str, valid_d=None, valid_l=None, *,
                 ccd_reference: str = "demo_action", smooth_sigma_px: float = 0.0,
-                grid: Sequence[int] | None = None) -> CorrResult:
+                grid: Sequence[int] | None = None, exact: bool = False) -> CorrResult:
     """Alg. 2 for one policy-demo pair, with the re-match and both distances.
 
     H_d, H_l: (A, D) demo and live ASEs (torch or numpy, floating; promoted to a common dtype).
     a_d: flat index of the target demo action. xy: (A, 2) metres. mode: "l2cd" or "ccd".
     valid_d, valid_l: optional (A,) bool masks; invalid actions are never a_rematch / a_l.
+    exact: build the full float64 distance maps (the reference; the default gives the same result
+    faster, see the module docstring).
     Raises ValueError on bad shapes, an empty mask (naming the side) or NaN distances.
     """
     H_d = _tensor(H_d, "H_d", 2, "(A, D)")
@@ -235,7 +316,7 @@ def f_corr_full(H_d: ArrayLike, a_d: int, H_l: ArrayLike, xy, mode: str, valid_d
     _require_any(valid_l, "live")
     if mode == "ccd":
         _require_any(valid_d, "demo")
-    return _pair(H_d, a_d, H_l, xy, mode, valid_d, valid_l, ccd_reference, sigma, grid)
+    return _pair(ASEMap(H_d), a_d, ASEMap(H_l), xy, mode, valid_d, valid_l, ccd_reference, sigma, grid, exact)
 
 
 def f_corr(H_d: ArrayLike, a_d: int, H_l: ArrayLike, xy, mode: str, valid_d=None, valid_l=None, *,
@@ -249,7 +330,7 @@ def f_corr(H_d: ArrayLike, a_d: int, H_l: ArrayLike, xy, mode: str, valid_d=None
 
 def f_corr_batched(H_d: ArrayLike, a_d, H_l: ArrayLike, xy, mode: str, valid_d=None, valid_l=None, *,
                    ccd_reference: str = "demo_action", smooth_sigma_px: float = 0.0,
-                   grid: Sequence[int] | None = None) -> BatchedCorr:
+                   grid: Sequence[int] | None = None, exact: bool = False) -> BatchedCorr:
     """f_corr for every pair of M policies x N demos, equal bit for bit to f_corr_full per pair.
 
     H_d: (M, N, A, D) demo ASEs (policy m on demo n's frame); a_d: (N,) flat demo actions;
@@ -263,14 +344,36 @@ def f_corr_batched(H_d: ArrayLike, a_d, H_l: ArrayLike, xy, mode: str, valid_d=N
         raise ValueError(f"H_l must be (M, A, D) = {(M, A, D)} to match H_d {tuple(H_d.shape)}, "
                          f"got {tuple(H_l.shape)}")
     H_d, H_l = _common_dtype(H_d, H_l)
+    return f_corr_maps([[ASEMap(H_d[m, n]) for n in range(N)] for m in range(M)], a_d,
+                       [ASEMap(H_l[m]) for m in range(M)], xy, mode, valid_d, valid_l,
+                       ccd_reference=ccd_reference, smooth_sigma_px=smooth_sigma_px, grid=grid, exact=exact)
+
+
+def f_corr_maps(demo_maps: Sequence[Sequence[ASEMap]], a_d, live_maps: Sequence[ASEMap], xy, mode: str,
+                valid_d=None, valid_l=None, *, ccd_reference: str = "demo_action", smooth_sigma_px: float = 0.0,
+                grid: Sequence[int] | None = None, exact: bool = False) -> BatchedCorr:
+    """:func:`f_corr_batched` on prepared maps: ``demo_maps[m][n]`` and ``live_maps[m]`` are
+    :class:`ASEMap` (A, D_m) of one dtype per policy (policies may differ in D), so a caller can
+    keep the demo maps and their norms for a whole trial. Other arguments as f_corr_batched."""
+    M = len(live_maps)
+    if M == 0 or len(demo_maps) != M or len({len(row) for row in demo_maps}) != 1 or not demo_maps[0]:
+        raise ValueError(f"demo_maps must be M x N = {M} x N (N >= 1) maps, one row per live map")
+    N = len(demo_maps[0])
+    A = live_maps[0].shape[0]
+    for m in range(M):
+        shape, dtype = live_maps[m].shape, live_maps[m].H.dtype
+        if shape[0] != A or any(dm.shape != shape or dm.H.dtype != dtype for dm in demo_maps[m]):
+            raise ValueError(f"policy {m}: every demo map must be {tuple(shape)} {dtype} like its live map "
+                             f"(A = {A} for every policy)")
+    device = live_maps[0].H.device
     sigma, grid = _options(mode, ccd_reference, smooth_sigma_px, grid, A)
     a_d = np.asarray(a_d)
     if a_d.shape != (N,):
         raise ValueError(f"a_d must be (N,) = ({N},) flat demo actions, got shape {a_d.shape}")
     a_ds = [_action(a, A, f"a_d[{n}]") for n, a in enumerate(a_d.tolist())]
     xy = _xy(xy, A)
-    valid_d = _mask(valid_d, (N, A), "valid_d", H_d.device)
-    valid_l = _mask(valid_l, (A,), "valid_l", H_d.device)
+    valid_d = _mask(valid_d, (N, A), "valid_d", device)
+    valid_l = _mask(valid_l, (A,), "valid_l", device)
     _require_any(valid_l, "live")
     if mode == "ccd" and valid_d is not None:
         for n in range(N):
@@ -281,7 +384,8 @@ def f_corr_batched(H_d: ArrayLike, a_d, H_l: ArrayLike, xy, mode: str, valid_d=N
     for m in range(M):
         for n in range(N):
             vd = None if valid_d is None else valid_d[n]
-            r = _pair(H_d[m, n], a_ds[n], H_l[m], xy, mode, vd, valid_l, ccd_reference, sigma, grid)
+            r = _pair(demo_maps[m][n], a_ds[n], live_maps[m], xy, mode, vd, valid_l, ccd_reference, sigma, grid,
+                      exact)
             a_l[m, n], out["l2cd"][m, n], out["delta"][m, n] = r.a_l, r.l2cd, r.delta
             out["ccd"][m, n] = np.nan if r.ccd is None else r.ccd
             if r.a_rematch is not None:

@@ -7,7 +7,8 @@ Per step, with M embedding functions and the N demos that have a step for the cu
    on each demo frame once per (policy, demo, progress, primitive), cached in memory and,
    with ``cache_dir``, on disk. ``literal=True`` is Alg. 1 as written: the live frame embedded
    once per PDP and the demo ASEs recomputed on every call (for benchmarking; same result).
-2. Correspond: :func:`ssr.correspond.f_corr_batched` over all PDPs (L2CD or CCD).
+2. Correspond: :func:`ssr.correspond.f_corr_maps` over all PDPs (L2CD or CCD); the demo maps
+   keep their row norms for the trial (:class:`ssr.correspond.ASEMap`).
 3. Select: the PDP with the smallest delta (ties: first pair, policy then demo order, or with
    ``tie_break="l2cd"`` the tied pair with the smallest L2CD) and act on its live match. The
    decision record counts the pairs tied at the minimum (``n_tied``).
@@ -31,7 +32,8 @@ from typing import Callable, Protocol, Sequence
 import numpy as np
 import torch
 
-from ssr.correspond import CCD_QUANTUM_M, CCD_REFERENCES, MODES, TIE_BREAKS, f_corr_batched, select_pair_ties
+from ssr.correspond import (CCD_QUANTUM_M, CCD_REFERENCES, MODES, TIE_BREAKS, ASEMap, f_corr_maps,
+                             select_pair_ties)
 from ssr.types import Action, Observation
 from ssr.world.geometry import action_xy, pixel_to_world, unflat_index
 
@@ -95,13 +97,15 @@ class SSRPolicy:
     primitive, place_dilation_m, px) -> (px, px) bool``; default ``ssr.spotq.masks.action_mask``.
     masks: apply the masks to live and demo maps (the original's behaviour); False = ablation.
     tie_break: "first" (the original's argmin order) or "l2cd" (exact CCD ties broken by L2CD).
+    exact: build the full float64 distance maps (``ssr.correspond``'s reference; the same decisions,
+    slower: for benchmarking).
     """
 
     def __init__(self, embedders: Sequence[Embedder], demos: Sequence[DemoLike], mode: str,
                  place_dilation_m: float | None, n_rotations: int, px: int, *, literal: bool = False,
                  cache_dir: str | os.PathLike | None = None, ccd_reference: str = "demo_action",
                  smooth_sigma_px: float = 0.0, mask_fn: MaskFn | None = None, masks: bool = True,
-                 tie_break: str = "first"):
+                 tie_break: str = "first", exact: bool = False):
         if not embedders:
             raise ValueError("SSRPolicy needs at least one embedder")
         if not demos:
@@ -137,8 +141,9 @@ class SSRPolicy:
         self.mask_fn = mask_fn
         self.masks = masks
         self.tie_break = tie_break
+        self.exact = bool(exact)
         self.xy = action_xy(self.R, self.px)          # (A, 2) metres
-        self._ase_cache: dict[tuple[int, int, int, str], torch.Tensor] = {}   # (m, n, p, prim) -> (A, D)
+        self._ase_cache: dict[tuple[int, int, int, str], ASEMap] = {}   # (m, n, p, prim) -> (A, D) map
         self._mask_cache: dict[tuple[int, int, str], np.ndarray] = {}         # (n, p, prim) -> (A,)
         self.reset({})
 
@@ -183,8 +188,8 @@ class SSRPolicy:
         name = f"{demo.task}_seed{demo.seed}_{where}_{primitive}_R{self.R}_px{self.px}_{_frame_hash(step)}.pt"
         return self.cache_dir / self.embedders[m].sha256 / name
 
-    def _demo_ase(self, m: int, n: int, step: DemoStepLike, p: int, primitive: str, stats: dict) -> torch.Tensor:
-        """Demo ASEs (A, D) of embedder m on demo n's frame, from memory, disk or a fresh embed."""
+    def _demo_ase(self, m: int, n: int, step: DemoStepLike, p: int, primitive: str, stats: dict) -> ASEMap:
+        """Demo ASE map (A, D) of embedder m on demo n's frame, from memory, disk or a fresh embed."""
         key = (m, n, p, primitive)
         if not self.literal and key in self._ase_cache:
             stats["cache_hits"] += 1
@@ -198,20 +203,22 @@ class SSRPolicy:
                     if tuple(H.shape[:1]) == (self.A,) and H.ndim == 2:
                         stats["cache_hits"] += 1
                         stats["disk_hits"] += 1
-                        self._ase_cache[key] = H
+                        self._ase_cache[key] = H = ASEMap(H)
                         return H
                     warnings.warn(f"ignoring {path}: shape {tuple(H.shape)}, expected ({self.A}, D)")
                 except Exception as err:  # any unreadable cache file is recomputed, never fatal
                     warnings.warn(f"ignoring unreadable demo ASE cache {path}: {err}")
         H = self._embed(m, step.color, step.depth, primitive)
         stats["demo_embeds"] += 1
-        if not self.literal:
-            self._ase_cache[key] = H = H.clone()   # never alias a buffer the embedder may reuse
-            if path is not None:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_suffix(f".tmp{os.getpid()}")
-                torch.save({"ase": H.cpu().contiguous(), "embedder": self.embedders[m].name}, tmp)
-                os.replace(tmp, path)
+        if self.literal:
+            return ASEMap(H)
+        H = H.clone()   # never alias a buffer the embedder may reuse
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".tmp{os.getpid()}")
+            torch.save({"ase": H.cpu().contiguous(), "embedder": self.embedders[m].name}, tmp)
+            os.replace(tmp, path)
+        self._ase_cache[key] = H = ASEMap(H)
         return H
 
     def _demo_mask(self, n: int, step: DemoStepLike, p: int, primitive: str) -> np.ndarray | None:
@@ -272,17 +279,15 @@ class SSRPolicy:
         t0 = time.perf_counter()
         # Alg. 1 as written embeds the live frame inside the PDP loop (line 6): N times per policy.
         n_live = len(steps) if self.literal else 1
-        H_l = [[self._embed(m, obs.color, obs.depth, primitive) for _ in range(n_live)][-1]
-               for m in range(len(self.embedders))]
+        H_l = [ASEMap([self._embed(m, obs.color, obs.depth, primitive) for _ in range(n_live)][-1])
+               for m in range(len(self.embedders))]                    # M maps (A, D_m)
         t1 = time.perf_counter()
-        H_d = [torch.stack([self._demo_ase(m, n, s, p, primitive, stats).to(H_l[m].device) for n, s in steps])
-               for m in range(len(self.embedders))]                    # M x (N, A, D_m)
+        H_d = [[self._demo_ase(m, n, s, p, primitive, stats) for n, s in steps]
+               for m in range(len(self.embedders))]                    # M x N maps (A, D_m)
         t2 = time.perf_counter()
-        # One batched call per policy, so policies may have different embedding widths D_m.
-        parts = [f_corr_batched(H_d[m][None], a_d, H_l[m][None], self.xy, self.mode, valid_d, valid_l,
-                                ccd_reference=self.ccd_reference, smooth_sigma_px=self.smooth_sigma_px,
-                                grid=(self.R, self.px, self.px)) for m in range(len(self.embedders))]
-        res = {k: np.concatenate([getattr(r, k) for r in parts]) for k in ("a_l", "a_rematch", "l2cd", "ccd", "delta")}
+        corr = f_corr_maps(H_d, a_d, H_l, self.xy, self.mode, valid_d, valid_l, ccd_reference=self.ccd_reference,
+                           smooth_sigma_px=self.smooth_sigma_px, grid=(self.R, self.px, self.px), exact=self.exact)
+        res = {k: getattr(corr, k) for k in ("a_l", "a_rematch", "l2cd", "ccd", "delta")}
         m_best, n_best, n_tied = select_pair_ties(res["delta"], self.tie_break, res["l2cd"],
                                                   CCD_QUANTUM_M if self.mode == "ccd" else None)
         t3 = time.perf_counter()

@@ -33,6 +33,7 @@ rotation (r + k) mod R is the Q map of rotation r rotated by +phi.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict
 from typing import Iterable, Optional, Sequence
@@ -72,12 +73,21 @@ def rotation_theta(angles: torch.Tensor) -> torch.Tensor:
     return torch.stack([torch.stack([c, -s, z], -1), torch.stack([s, c, z], -1)], 1)
 
 
+@functools.lru_cache(maxsize=256)
+def _rotation_grid(angles: tuple[float, ...], shape: tuple[int, ...], dtype: torch.dtype,
+                   device: str) -> torch.Tensor:
+    """The (B, H, W, 2) sampling grid that rotates content by ``angles``: a few rotations and
+    shapes recur every forward, so each grid is built once (the same tensor, bit for bit)."""
+    theta = rotation_theta(-torch.tensor(angles, dtype=torch.float32, device=device)).to(dtype)
+    return F.affine_grid(theta, list(shape), align_corners=False)
+
+
 def rotate(x: torch.Tensor, content_angle: torch.Tensor) -> torch.Tensor:
     """Rotate (B, C, H, W) square images' content by ``content_angle`` (B,) radians
     counter-clockwise in the (col, row) = world (x, y) frame, about the image centre, with
     nearest-neighbour sampling and zeros outside."""
-    theta = rotation_theta(-content_angle).to(x.dtype)
-    grid = F.affine_grid(theta, list(x.shape), align_corners=False)
+    angles = tuple(float(a) for a in content_angle.detach().to(torch.float32).cpu().reshape(-1))
+    grid = _rotation_grid(angles, tuple(x.shape), x.dtype, str(x.device))
     return F.grid_sample(x, grid, mode="nearest", padding_mode="zeros", align_corners=False)
 
 

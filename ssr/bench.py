@@ -2,8 +2,10 @@
 
     python -m ssr.bench world [trials=N] [seed=S] [profile=cpu]   # physics, rendering, oracle
     python -m ssr.bench spotq [profile=cpu] [repeats=5]           # Q-network cost and training speed (median)
-    python -m ssr.bench ssr [profile=cpu] [repeats=R]             # one SSR decision, cached vs literal
+    python -m ssr.bench ssr [profile=cpu] [repeats=R] [px=96] [rotations=16] [exact=1]   # one SSR decision, cached vs literal
     python -m ssr.bench topple [profile=cpu] [towers=N]           # off-centre grasps on unstack towers
+    python -m ssr.bench sweep [trials=3] [n_jobs=2] [rounds=1]   # one worker vs joblib, side by side (ssr.bench_sweep)
+    python -m ssr.bench ab REV [world|spotq|ssr ...] [rounds=3] [KEY=VALUE ...]  # REV vs this checkout (ssr.bench_ab)
 
 Run on an otherwise idle machine; each figure is a median over repeats where noted.
 """
@@ -18,6 +20,12 @@ import numpy as np
 import torch
 
 from ssr.config import TASKS, load_profile
+
+
+# The KEY=VALUE options each benchmark takes (ssr.bench_ab passes each benchmark only its own).
+OPTIONS = {"world": {"trials", "seed", "profile"}, "spotq": {"profile", "repeats"},
+           "ssr": {"profile", "repeats", "px", "rotations", "exact"},
+           "topple": {"profile", "towers"}, "sweep": {"trials", "n_jobs", "rounds", "methods"}}
 
 
 def peak_rss_mb() -> float:
@@ -80,47 +88,100 @@ def bench_world(profile_name: str = "cpu", trials: int = 50, seed: int = 0) -> d
     return out
 
 
-def bench_ssr(profile_name: str = "cpu", repeats: int = 5) -> dict:
-    """Time one SSR-CCD decision on a demo frame, with demo ASEs cached and literally recomputed."""
-    from ssr.demos import load_demos
-    from ssr.methods import load_embedders
+def _synthetic_ssr_inputs(profile, n_embedders: int = 3, n_demos: int = 2):
+    """Random-init embedders and random demo frames for a grid without trained checkpoints: a
+    decision's cost does not depend on the weights or the pictures."""
+    from ssr.spotq.network import QNetwork
+    from ssr.spotq.policy import SpotQEmbedder
+    from ssr.types import Action
+
+    px, R = profile.world.heightmap_px, profile.world.n_rotations
+    rng = np.random.default_rng(0)
+    torch.manual_seed(0)
+    embedders = [SpotQEmbedder(QNetwork(profile.world, profile.spotq).to(memory_format=torch.channels_last),
+                               f"random{m}", sha256=f"{m:064d}") for m in range(n_embedders)]
+
+    class Step:
+        def __init__(self, primitive):
+            self.color = rng.integers(0, 256, (px, px, 3), dtype=np.uint8)
+            self.depth = np.zeros((px, px, 3), np.float32)
+            for _ in range(4):   # four 5 cm "blocks", so that the masks allow something
+                r, c = rng.integers(px // 8, px - px // 8, size=2)
+                k = max(1, int(0.05 / (0.448 / px)) // 2)
+                self.depth[r - k:r + k, c - k:c + k] = 0.05
+            self.action = Action(primitive, int(rng.integers(R)), int(rng.integers(px)), int(rng.integers(px)))
+            self.progress_before = 2
+
+    class Demo:
+        task, steps = "synthetic", []
+
+        def __init__(self, seed):
+            self.seed = seed
+            self._steps = {p: Step(p) for p in ("grasp", "place")}
+
+        def step_at(self, progress, primitive):
+            return self._steps[primitive]
+
+    return embedders, [Demo(n) for n in range(n_demos)]
+
+
+def bench_ssr(profile_name: str = "cpu", repeats: int = 5, px: int | None = None, rotations: int | None = None,
+              exact: bool = False) -> dict:
+    """Time one SSR-CCD decision on a demo frame, with demo ASEs cached and literally recomputed.
+
+    px / rotations: another action grid than the profile's, with random-init embedders and random
+    demo frames (no checkpoints needed). exact: the full float64 distance maps (the reference)."""
     from ssr.policy import SSRPolicy
+    from ssr.types import Observation
     from ssr.world.tasks import TASK_INFO
 
-    profile = load_profile(profile_name)
+    overrides = {k: v for k, v in (("heightmap_px", px), ("n_rotations", rotations)) if v is not None}
+    profile = load_profile(profile_name, {"world": overrides} if overrides else None)
     fold = "row"
-    embedders = load_embedders(fold, profile)
-    demos = load_demos(fold, profile_name, profile.eval.n_demos)
-    obs_step = demos[0].step_at(2, "place")
-    from ssr.types import Observation
+    if overrides:
+        embedders, demos = _synthetic_ssr_inputs(profile)
+    else:
+        from ssr.demos import load_demos
+        from ssr.methods import load_embedders
 
+        embedders = load_embedders(fold, profile)
+        demos = load_demos(fold, profile_name, profile.eval.n_demos)
+    obs_step = demos[0].step_at(2, "place")
     obs = Observation(obs_step.color, obs_step.depth, 2, True)
     kw = dict(mode="ccd", place_dilation_m=TASK_INFO[fold].place_dilation_m,
-              n_rotations=profile.world.n_rotations, px=profile.world.heightmap_px)
+              n_rotations=profile.world.n_rotations, px=profile.world.heightmap_px, exact=exact)
     cached, literal = SSRPolicy(embedders, demos, **kw), SSRPolicy(embedders, demos, literal=True, **kw)
     cached.act(obs)  # fills the cache, as the first step of a trial does
-    t_c, t_l = [], []
+    t_c, t_l, parts = [], [], []
     for _ in range(repeats):  # interleaved, so both see the same machine load
         t0 = time.perf_counter()
-        cached.act(obs)
+        _, decision = cached.act(obs)
         t_c.append(time.perf_counter() - t0)
+        parts.append(decision["timings"])
         t0 = time.perf_counter()
         literal.act(obs)
         t_l.append(time.perf_counter() - t0)
     c, lit = float(np.median(t_c)), float(np.median(t_l))
-    return {"profile": profile_name, "fold": fold, "repeats": repeats, "decision_s": c, "literal_decision_s": lit,
-            "speedup_vs_literal": lit / c, "peak_rss_mb": peak_rss_mb(), "torch_threads": torch.get_num_threads()}
+    return {"profile": profile_name, "fold": fold, "repeats": repeats, "heightmap_px": profile.world.heightmap_px,
+            "n_rotations": profile.world.n_rotations, "synthetic": bool(overrides), "exact": bool(exact),
+            "decision_s": c, "literal_decision_s": lit, "speedup_vs_literal": lit / c,
+            "embed_live_s": float(np.median([p["embed_live_s"] for p in parts])),
+            "match_s": float(np.median([p["match_s"] for p in parts])),
+            "peak_rss_mb": peak_rss_mb(), "torch_threads": torch.get_num_threads()}
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if not argv or argv[0] not in ("world", "spotq", "ssr", "topple"):
+    if argv and argv[0] == "ab":
+        from ssr.bench_ab import main as ab_main
+
+        return ab_main(argv[1:])
+    if not argv or argv[0] not in OPTIONS:
         print(__doc__)
-        print("error: choose one of: world, spotq, ssr, topple", file=sys.stderr)
+        print("error: choose one of: world, spotq, ssr, topple, sweep, ab", file=sys.stderr)
         return 2
     what, kw = argv[0], dict(a.split("=", 1) for a in argv[1:])
-    allowed = {"world": {"trials", "seed", "profile"}, "spotq": {"profile", "repeats"}, "ssr": {"profile", "repeats"},
-               "topple": {"profile", "towers"}}[what]
+    allowed = OPTIONS[what]
     if set(kw) - allowed:
         print(f"error: unknown option(s) {sorted(set(kw) - allowed)} for {what}; valid: {sorted(allowed)}", file=sys.stderr)
         return 2
@@ -128,7 +189,13 @@ def main(argv: list[str] | None = None) -> int:
     if what == "world":
         result = bench_world(profile, int(kw.get("trials", 50)), int(kw.get("seed", 0)))
     elif what == "ssr":
-        result = bench_ssr(profile, int(kw.get("repeats", 5)))
+        grid = {k: int(kw[k]) for k in ("px", "rotations") if k in kw}
+        result = bench_ssr(profile, int(kw.get("repeats", 5)), grid.get("px"), grid.get("rotations"),
+                           kw.get("exact", "0") in ("1", "true"))
+    elif what == "sweep":
+        from ssr.bench_sweep import main as sweep_main
+
+        result = sweep_main(kw)
     elif what == "topple":
         from ssr.bench_topple import bench_topple
 

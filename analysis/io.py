@@ -23,6 +23,12 @@ Optional columns with defaults: ``policy_seed`` (the training run of the method'
 policies: 0 when absent, as before seeds existed) and ``profile`` ("unknown" when absent). A trial
 is keyed by (method, fold, task, env, profile, policy_seed, trial).
 
+Progress scoring: validated rows score ``max_progress`` by a rule (``topple_scoring``;
+``analysis.metrics.scored_max_progress``): "original" (default, the original's test statistics)
+or "project" (the earlier rule: a topple keeps the progress before the toppling action). The
+recorded value is kept in ``max_progress_raw`` and the rule in ``topple_scoring``, so validating
+validated rows again gives the same values (docs/original_protocol.md).
+
 This module sits above ``analysis.metrics`` (pure functions, imported here) and below
 ``analysis.summary`` and ``analysis.tables``.
 """
@@ -39,8 +45,11 @@ from typing import Iterable, Optional, Sequence
 import numpy as np
 import pandas as pd
 
-from analysis.metrics import MAX_PROGRESS, detect_reversal, parse_progress_seq
+from analysis.metrics import (MAX_PROGRESS, PROGRESS_SCORING, detect_reversal, parse_progress_seq,
+                              scored_max_progress)
 
+DEFAULT_SCORING = "original"    # analysis.metrics.PROGRESS_SCORING; tables.py --topple-scoring
+RAW_MAX, SCORING_COL = "max_progress_raw", "topple_scoring"
 COLUMNS = ("method", "fold", "task", "env", "trial", "seed", "success", "n_actions",
            "ideal_actions", "max_progress", "progress_seq", "had_reversal", "train_steps",
            "annotated_actions")
@@ -134,14 +143,19 @@ def _as_seq(s: pd.Series, source: str) -> pd.Series:
     return out
 
 
-def validate_trials(df: pd.DataFrame, source: str = "trials") -> pd.DataFrame:
+def validate_trials(df: pd.DataFrame, source: str = "trials",
+                    topple_scoring: Optional[str] = None) -> pd.DataFrame:
     """Check and normalise per-trial rows; returns a new frame (extra columns are kept).
 
     Raises TrialDataError naming missing columns, bad values, rows whose progress_seq length
     differs from n_actions or exceeds max_progress, successes without max_progress 4, and
     duplicate trials (same KEY). Adds ``policy_seed`` (0) and ``profile`` ("unknown") when absent
-    and fills their missing values the same way.
+    and fills their missing values the same way. ``max_progress`` becomes the scored progress
+    (module docstring): ``topple_scoring`` names the rule; None keeps the rule a validated row
+    carries (its ``topple_scoring`` column), else :data:`DEFAULT_SCORING`.
     """
+    if topple_scoring is not None and topple_scoring not in PROGRESS_SCORING:
+        raise TrialDataError(f"topple scoring {topple_scoring!r}: valid: {', '.join(PROGRESS_SCORING)}")
     if not isinstance(df, pd.DataFrame):
         raise TrialDataError(f"{source}: expected a pandas DataFrame, got {type(df).__name__}")
     missing = [c for c in COLUMNS if c not in df.columns and c not in OPTIONAL_COLUMNS]
@@ -164,7 +178,11 @@ def validate_trials(df: pd.DataFrame, source: str = "trials") -> pd.DataFrame:
     out["seed"] = _as_int(out["seed"], "seed", source)
     out["n_actions"] = _as_int(out["n_actions"], "n_actions", source, lo=0)
     out["ideal_actions"] = _as_int(out["ideal_actions"], "ideal_actions", source, lo=1)
-    out["max_progress"] = _as_int(out["max_progress"], "max_progress", source, 1, MAX_PROGRESS)
+    if RAW_MAX in out.columns:  # validated before: max_progress is a score, the record's value is here
+        out[RAW_MAX] = out[RAW_MAX].where(out[RAW_MAX].map(lambda v: not _missing(v)), out["max_progress"])
+    else:
+        out[RAW_MAX] = out["max_progress"]
+    out[RAW_MAX] = _as_int(out[RAW_MAX], "max_progress", source, 1, MAX_PROGRESS)
     out["train_steps"] = _as_int(out["train_steps"], "train_steps", source, lo=0)
     out["annotated_actions"] = _as_int(out["annotated_actions"], "annotated_actions", source, lo=0)
     out["success"] = _as_bool(out["success"], "success", source).astype(bool)
@@ -177,16 +195,15 @@ def validate_trials(df: pd.DataFrame, source: str = "trials") -> pd.DataFrame:
                                    f"{r['n_actions']}", axis=1)
         _fail(source, "progress_seq", shown, "one progress value per action (length == n_actions)")
     topple = _topples(out)
+    raw = out[RAW_MAX]
     counted = [v[:-1] if t else v for v, t in zip(out["progress_seq"], topple)]
     seq_max = pd.Series([max(v, default=1) for v in counted], index=out.index)
-    if (seq_max > out["max_progress"]).any():
-        _fail(source, "max_progress", out.loc[seq_max > out["max_progress"], "max_progress"],
-              "max_progress >= every value in progress_seq")
-    if (out["success"] & (out["max_progress"] < MAX_PROGRESS)).any():
-        _fail(source, "max_progress", out.loc[out["success"] & (out["max_progress"] < 4),
-                                              "max_progress"], "4 on every successful trial")
+    if (seq_max > raw).any():
+        _fail(source, "max_progress", raw[seq_max > raw], "max_progress >= every value in progress_seq")
+    if (out["success"] & (raw < MAX_PROGRESS)).any():
+        _fail(source, "max_progress", raw[out["success"] & (raw < 4)], "4 on every successful trial")
     _fix_reversals(out, source)
-    _discount_topples(out, topple)
+    _score_progress(out, topple, topple_scoring, source)
     dup = out.duplicated(list(KEY), keep=False)
     if dup.any():
         keys = out.loc[dup, list(KEY)].drop_duplicates().head(5).to_dict("records")
@@ -206,26 +223,53 @@ def _topples(out: pd.DataFrame) -> pd.Series:
     return out["end_reason"].astype(str) == TOPPLE
 
 
-def _discount_topples(out: pd.DataFrame, topple: pd.Series) -> None:
-    """A trial that ended in a topple (unstack) keeps the progress it had before the topple.
+def _initial(out: pd.DataFrame) -> pd.Series:
+    """(rows,) the progress before the first action, or None where the row does not say."""
+    if "initial_progress" not in out.columns:
+        return pd.Series([None] * len(out), index=out.index, dtype=object)
+    start = pd.to_numeric(out["initial_progress"], errors="coerce")
+    return start.map(lambda v: None if pd.isna(v) else int(v)).astype(object)
 
-    A toppled tower reads as "unstacked" (height 1, progress 4) to the progress measure, so the
-    raw maximum would credit the topple itself. The original ends such a test trial and its
-    statistics special-case "a height of 4 logged after a topple" (good_robot.md §7); here the
-    last action's progress is left out of max_progress (the initial progress, when the row has
-    it, counts; else 1). Records keep the raw value; only the tables use this one. Idempotent:
-    validating validated rows again gives the same values. ``topple``: :func:`_topples` of out.
+
+def _score_progress(out: pd.DataFrame, topple: pd.Series, rule: Optional[str], source: str) -> None:
+    """Set max_progress to each row's scored progress (``analysis.metrics.scored_max_progress``)
+    from its record value (``max_progress_raw``), its progress_seq and success.
+
+    A toppled tower reads as "unstacked" (progress 4), so the raw maximum would credit the topple
+    itself. "original" (default) is the original's test statistics: the maximum reading after
+    each action, for unstack an immediate end scoring 1 and a failed trial that read 4 scoring its
+    second-to-last reading (which also covers an unstack trial ended by a block leaving the
+    workspace); "project" leaves the toppling action's reading out of a topple's maximum (the
+    initial progress counts). A trial that ends with a block outside the workspace is otherwise
+    credited as read, under both rules (docs/original_protocol.md). Records keep the raw value;
+    only the tables use this one. Idempotent: validating validated rows again gives the same
+    values. ``rule``: None keeps each row's ``topple_scoring`` (else :data:`DEFAULT_SCORING`).
     """
-    if not topple.any():
-        return
-    start = (pd.to_numeric(out["initial_progress"], errors="coerce").fillna(1).astype(int)
-             if "initial_progress" in out.columns else pd.Series(1, index=out.index))
-    before = [max([int(start[i]), *out.at[i, "progress_seq"][:-1]]) for i in out.index[topple]]
-    out.loc[topple, "max_progress"] = before
+    if rule is not None:
+        rules = pd.Series(rule, index=out.index)
+    elif SCORING_COL in out.columns:
+        rules = out[SCORING_COL].map(lambda v: DEFAULT_SCORING if _missing(v) or str(v).strip() == ""
+                                     else str(v).strip())
+        bad = ~rules.isin(PROGRESS_SCORING)
+        if bad.any():
+            _fail(source, SCORING_COL, out.loc[bad, SCORING_COL], " or ".join(PROGRESS_SCORING))
+    else:
+        rules = pd.Series(DEFAULT_SCORING, index=out.index)
+    start = _initial(out)
+    out["max_progress"] = [scored_max_progress(rules[i], out.at[i, "task"], out.at[i, "progress_seq"],
+                                               bool(out.at[i, "success"]), int(out.at[i, RAW_MAX]),
+                                               start[i], bool(topple[i])) for i in out.index]
+    out["max_progress"] = out["max_progress"].astype(np.int64)
+    out[SCORING_COL] = rules
 
 
 def _fix_reversals(out: pd.DataFrame, source: str) -> None:
-    derived = out["progress_seq"].map(detect_reversal).astype(bool)
+    """had_reversal from progress_seq: any drop from one reading to the next, the initial progress
+    (when the row has it) included, as ``ssr.trial.had_reversal`` records it: a trial may start
+    above progress 1, and a first action that undoes that progress is a reversal."""
+    start = _initial(out)
+    derived = pd.Series([detect_reversal(seq, initial=start[i]) for i, seq in out["progress_seq"].items()],
+                        index=out.index, dtype=bool)
     if "had_reversal" not in out.columns:
         out["had_reversal"] = derived
         return
@@ -239,8 +283,9 @@ def _fix_reversals(out: pd.DataFrame, source: str) -> None:
 
 
 # --- external tables -------------------------------------------------------------------------
-def read_trials_file(path: Path | str) -> pd.DataFrame:
-    """Read and validate a CSV or parquet table of per-trial rows."""
+def read_trials_file(path: Path | str, topple_scoring: Optional[str] = None) -> pd.DataFrame:
+    """Read and validate a CSV or parquet table of per-trial rows (``topple_scoring``: as
+    :func:`validate_trials`)."""
     p = Path(path)
     if not p.is_file():
         raise TrialDataError(f"--trials {p}: no such file")
@@ -259,7 +304,7 @@ def read_trials_file(path: Path | str) -> pd.DataFrame:
         raise TrialDataError(f"--trials {p}: not readable as {kind} ({detail}); pass a per-trial "
                              "table written by pandas' to_csv or to_parquet") from None
     df["source"] = str(p)
-    return validate_trials(df, source=str(p))
+    return validate_trials(df, source=str(p), topple_scoring=topple_scoring)
 
 
 # --- sweep directories -----------------------------------------------------------------------
@@ -425,19 +470,22 @@ def default_runs_dir(cwd: Path | str = ".") -> Path:
 
 
 def load_trials(runs_dirs: Iterable[Path | str] = (),
-                trials_files: Iterable[Path | str] = ()) -> pd.DataFrame:
+                trials_files: Iterable[Path | str] = (),
+                topple_scoring: Optional[str] = None) -> pd.DataFrame:
     """All trial rows from sweep directories and external tables, validated together.
 
+    topple_scoring: the progress-scoring rule (:func:`validate_trials`; None: the default).
     Returns an empty frame when nothing was found (the caller reports where it looked).
     """
     frames = []
     for d in runs_dirs:
         rows = load_runs_dir(d)
         if rows:
-            frames.append(validate_trials(pd.DataFrame(rows), source=str(d)))
-    frames += [read_trials_file(f) for f in trials_files]
+            frames.append(validate_trials(pd.DataFrame(rows), source=str(d), topple_scoring=topple_scoring))
+    frames += [read_trials_file(f, topple_scoring) for f in trials_files]
     if not frames:
         return pd.DataFrame(columns=list(COLUMNS))
     if len(frames) == 1:
         return frames[0]
-    return validate_trials(pd.concat(frames, ignore_index=True), source="all inputs")
+    return validate_trials(pd.concat(frames, ignore_index=True), source="all inputs",
+                           topple_scoring=topple_scoring)

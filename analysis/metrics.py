@@ -9,8 +9,12 @@ table cell. All rates are fractions in [0, 1]. Conventions chosen here:
 - sample efficiency with 0 annotated actions is NaN (undefined), not inf.
 - Wilson bounds are clamped to [0, p] and [p, 1], so an interval never excludes its estimate
   (at 0 or n of n successes rounding would put a bound a hair outside).
-- A trial that ended in a topple (unstack) is scored with the progress it had before the topple
-  (``analysis.io`` discounts the toppling action when it validates rows).
+- A trial's progress score (:func:`scored_max_progress`, applied by ``analysis.io`` when it
+  validates rows; records keep the raw maximum) follows the original's test statistics by
+  default ("original": the maximum progress after the trial's actions, an unstack trial of one
+  action scores 1, a failed unstack trial that read 4 scores its second-to-last reading); the
+  "project" rule instead scores a topple with the progress before the toppling action
+  (docs/original_protocol.md).
 - Every rate metric is a ratio of per-trial sums (:func:`metric_terms`): success and progress
   are means, action efficiency is sum(ideal) / sum(max(n_actions, ideal)), recovery is the mean
   success of the trials that reversed.
@@ -132,6 +136,42 @@ def parse_progress_seq(value: object) -> tuple[int, ...]:
             raise ValueError(f"progress_seq entry {t!r} is not an integer (in {value!r})")
         out.append(int(f))
     return tuple(out)
+
+
+PROGRESS_SCORING = ("original", "project")
+
+
+def scored_max_progress(rule: str, task: str, progress_seq: Sequence[int], success: bool,
+                        raw_max: int, initial: Optional[int] = None, toppled: bool = False) -> int:
+    """The progress a trial is scored with (one of ``max_progress``'s readings).
+
+    progress_seq: the progress after each action; raw_max: the recorded maximum (the initial
+    progress included); initial: the progress before the first action (None: unknown);
+    toppled: the trial ended in a topple.
+
+    "original" (the original's test statistics, docs/original_protocol.md): the maximum of the
+    readings after each action (the starting scene's own progress is not credited); for unstack,
+    a trial of one action scores 1 (it ended at once: an immediate topple), and a failed trial
+    whose maximum is 4 scores its second-to-last reading (a toppled tower reads as unstacked).
+    "project" (this harness's earlier rule): a topple scores the maximum before the toppling
+    action (the initial progress included, else 1); every other trial its raw maximum.
+    Trials without actions score ``raw_max`` under both rules.
+    """
+    seq = [int(v) for v in progress_seq]
+    if rule == "project":
+        if toppled and seq:
+            return max([1 if initial is None else int(initial), *seq[:-1]])
+        return int(raw_max)
+    if rule != "original":
+        raise ValueError(f"progress scoring {rule!r}: valid: {', '.join(PROGRESS_SCORING)}")
+    if not seq:
+        return int(raw_max)
+    if task == "unstack" and len(seq) == 1:
+        return 1
+    best = max(seq)
+    if task == "unstack" and not success and best == MAX_PROGRESS:
+        return seq[-2]
+    return best
 
 
 def detect_reversal(progress_seq: SeqLike, initial: Optional[int] = None) -> bool:

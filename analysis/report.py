@@ -309,6 +309,8 @@ def _parse(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     ap.add_argument("--thumb-px", type=int, default=64, help="thumbnail width in pixels")
     ap.add_argument("--no-thumbnails", action="store_true",
                     help="skip reading the records (faster for thousands of trials)")
+    ap.add_argument("--topple-scoring", choices=["original", "project"], default="original",
+                    help="progress scoring rule, as analysis/tables.py's; default %(default)s")
     return ap.parse_args(argv)
 
 
@@ -323,7 +325,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 2
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", AnalysisWarning)  # warn() already wrote them to stderr
-        trials, rc = tables.load_or_explain(dirs, args.trials)
+        trials, rc = tables.load_or_explain(dirs, args.trials, args.topple_scoring)
         if trials is None:
             return rc
         built = tables.build_all(trials)

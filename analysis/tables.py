@@ -1,7 +1,7 @@
 """Tables 2, 4 and 5 (and Figure 6) from per-trial records, next to the paper's values.
 
     python analysis/tables.py [RUNS_DIR ...] [--trials FILE] [--format markdown|latex|csv|json]
-                              [--out DIR]
+                              [--out DIR] [--topple-scoring original|project]
 
 RUNS_DIR defaults to runs/latest if it exists, else runs/. Table 2: per task x method x env;
 Table 4: per method x env, averaged over tasks, split into results and costs; Table 5: SSR-CCD
@@ -13,6 +13,12 @@ paper; comparing a profile other than "paper" with them prints a warning. Exact 
 (Holm-corrected over all of them) compare ssr_ccd with ssr_l2cd and transporter, per task and
 pooled, on trials matched by (profile, task, env, policy_seed, trial); trials without a partner
 are left out of them, with a warning.
+
+Progress is scored by the original's test statistics (--topple-scoring original, the default:
+the maximum reading after the trial's actions; an unstack trial of one action scores 1 and a
+failed unstack trial that read 4 its second-to-last reading) or by the earlier rule
+(--topple-scoring project: a topple keeps the progress before the toppling action); the records
+keep the raw values (analysis/io.py, docs/original_protocol.md).
 
 Output goes to stdout only; --out DIR also writes the tables there (one file per table, and all
 of them in tables.<ext>; csv: one tidy long table), figure6.png and profiles.png.
@@ -34,8 +40,8 @@ if __package__ in (None, ""):  # run as a script: import from the repo root, not
 import pandas as pd  # noqa: E402
 
 from analysis import metrics, orderings, paper, render, summary  # noqa: E402
-from analysis.io import (AnalysisWarning, TrialDataError, UNKNOWN_PROFILE,  # noqa: E402
-                         default_runs_dir, load_trials, validate_trials, warn)
+from analysis.io import (DEFAULT_SCORING, AnalysisWarning, TrialDataError,  # noqa: E402
+                         UNKNOWN_PROFILE, default_runs_dir, load_trials, validate_trials, warn)
 
 METHOD_ORDER = paper.METHOD_ORDER
 TASK_ORDER = ("stack", "unstack", "row", "vertical_square", "average")
@@ -208,6 +214,10 @@ def _parse(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     ap.add_argument("--format", choices=list(render.EXT), default="markdown")
     ap.add_argument("--out", type=Path, help="write the table files, figure6.png and "
                     "profiles.png into this folder (nothing is written without it)")
+    ap.add_argument("--topple-scoring", choices=list(metrics.PROGRESS_SCORING), default=DEFAULT_SCORING,
+                    help="how a trial's progress is scored: original (the original's test statistics: "
+                    "unstack topples and immediate ends special-cased) or project (a topple keeps the "
+                    "progress before the toppling action); default %(default)s")
     return ap.parse_args(argv)
 
 
@@ -228,11 +238,11 @@ def output_dir_error(out: Path) -> Optional[str]:
     return None
 
 
-def load_or_explain(dirs: list[Path], trials_files: list[Path]) -> tuple[Optional[pd.DataFrame],
-                                                                          int]:
+def load_or_explain(dirs: list[Path], trials_files: list[Path], topple_scoring: Optional[str] = None
+                    ) -> tuple[Optional[pd.DataFrame], int]:
     """(trial rows, 0), or (None, exit code) after one line on stderr."""
     try:
-        trials = load_trials(dirs, trials_files)
+        trials = load_trials(dirs, trials_files, topple_scoring=topple_scoring)
     except (TrialDataError, RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return None, 1
@@ -252,7 +262,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 2
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", AnalysisWarning)  # warn() already wrote them to stderr
-        trials, rc = load_or_explain(dirs, args.trials)
+        trials, rc = load_or_explain(dirs, args.trials, args.topple_scoring)
         if trials is None:
             return rc
         tables = build_all(trials)

@@ -91,7 +91,7 @@ def resolve(cfg: DictConfig) -> PretrainJob:
     if task not in TASKS:
         raise BadInput(f"unknown task {task!r}; valid: {', '.join(TASKS)}, all")
     info = TASK_INFO[task]
-    for key in ("ideal_actions", "place_dilation_m"):
+    for key in ("ideal_actions", "place_dilation_m", "place_release_m"):
         if getattr(c.task, key) != getattr(info, key):
             raise BadInput(f"task.{key}={getattr(c.task, key)}: task metadata comes from conf/task/{task}.yaml, "
                            "which every app reads (masks, scores); change it there, not on the command line")

@@ -63,9 +63,10 @@ def checkpoint_hashes(policy) -> dict[str, str]:
 
 
 def had_reversal(task: str, progress: list[int]) -> bool:
-    """Any drop of progress from one action to the next, for every task (analysis/io derives the
-    same from progress_seq). For unstack a drop is a block put back on the tower (a topple is a
-    rise); its recovery is undefined anyway (analysis.metrics.NO_RECOVERY_TASKS)."""
+    """Any drop of progress from one reading to the next, the initial one included (a trial may
+    start above progress 1, and a first action that undoes it is a reversal); analysis/io derives
+    the same from progress_seq and initial_progress. For unstack a drop is a block put back on the
+    tower (a topple is a rise); its recovery is undefined anyway (analysis.metrics.NO_RECOVERY_TASKS)."""
     return any(tasks.is_reversal(a, b) for a, b in zip(progress[:-1], progress[1:]))
 
 

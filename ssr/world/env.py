@@ -3,17 +3,26 @@
 A trial starts from ``reset(seed)``; the initial scene is a pure function of the seed (and the
 env perturbations), so every method sees the same scene for a given fold and trial index.
 A trial ends on success (progress 4), when the action budget runs out, after more than
-``eval.no_change_limit`` consecutive actions that changed nothing (the original's cut-off, with
-its depth-difference change test, ``ssr.world.change``), when a block leaves the workspace, when
-the physics goes unstable, or (unstack only) when the stack topples. All but success are
-failures, flagged in ``end_reason``, never silently counted.
+``eval.no_change_limit`` consecutive grasps that changed nothing (the original's cut-off, with
+its depth-difference change test, ``ssr.world.change``; a place never advances the count, any
+action that changes something resets it; ``eval.no_change_counts=all`` counts every action),
+when a block leaves the workspace, when the physics goes unstable, or (unstack only) when the
+stack topples. All but success are failures, flagged in ``end_reason``, never silently counted.
 
-Initial scenes follow the original (``reference/good_robot.md`` §5): blocks dropped from 0.15 m
-with random roll, pitch and yaw, landing as they land (they may touch or rest on each other); a
-scene is redrawn only when it already starts at progress > 1 or a block rests outside the
-workspace, and ``redraws`` counts how often. Unstack towers give every block its own random yaw.
-``reset(seed, clean=True)`` (the demos' rule, the original's ``touch.py``) also redraws until no
-block rests on or leans against another; ``world.clean_test_starts`` applies that to every reset.
+Initial scenes follow the original (docs/original_protocol.md): blocks dropped from 0.15 m with
+random roll, pitch and yaw, landing as they land (they may touch or rest on each other, and a
+trial may start at progress 2 or 3). A scene is redrawn only when a block rests outside the
+workspace or, a project choice, when it already starts complete (progress 4: nothing to do);
+``redraws`` counts how often. ``eval.redraw_started=true`` also redraws every scene that starts
+above progress 1 (the old rule). Unstack towers give every block its own random yaw and are
+rebuilt until the tower stands (progress 1), as the original retries until its stack check
+reads 4. ``reset(seed, clean=True)`` (the demos' rule, the original's ``touch.py``) redraws until
+the scene is at progress 1 and no block rests on or leans against another;
+``world.clean_test_starts`` applies that to every reset.
+
+Placed blocks are let go with their bottom ``place_release_m`` of the task above the surface
+under them (5 cm for stack and vertical_square, 1 cm for row and unstack, the original's heights);
+``world.place_release=uniform`` lets every block go at 1.2 cm (the old rule).
 """
 from __future__ import annotations
 
@@ -28,15 +37,26 @@ from ssr.world import tasks
 from ssr.world.camera import HeightmapCamera
 from ssr.world.change import change_detected
 from ssr.world.geometry import in_workspace
-from ssr.world.primitives import Gripper, action_pose
+from ssr.world.primitives import PLACE_CLEARANCE, Gripper, action_pose
 from ssr.world.scene import BLOCK_COLORS, BlockSpec, Scene
 from ssr.world.shift import Perturbation
 
 INIT_MARGIN_M = 0.1       # initial blocks are dropped in the workspace shrunk by this per side
 DROP_Z_M = 0.15
-MAX_INIT_TRIES = 200     # row/vertical_square drops often start at progress 2 (seen: 32 redraws)
+MAX_INIT_TRIES = 200     # eval.redraw_started: row/vertical_square drops often start at progress 2
+                         # (seen: 32 redraws); the default redraws far less
 UNSTABLE_SPEED = 3.0      # m/s: a block this fast after settling means the solver blew up
 END_REASONS = ("success", "budget", "no_change", "left_workspace", "unstable", "topple")
+
+
+def place_release_m(task: str, rule: str) -> float:
+    """Height (m) of a placed block's bottom above the surface under it when it is let go:
+    the task's ``place_release_m`` (``rule="original"``) or 1.2 cm for every task ("uniform")."""
+    if rule == "original":
+        return tasks.TASK_INFO[task].place_release_m
+    if rule == "uniform":
+        return PLACE_CLEARANCE
+    raise ValueError(f"world.place_release={rule!r}: valid: original, uniform")
 
 
 class WorldError(RuntimeError):
@@ -56,7 +76,7 @@ class StepResult:
     transition: str = "ok"
     timings: dict = field(default_factory=dict)
     changed: bool = True            # the original's change test (ssr.world.change) for this action
-    no_change_run: int = 0          # consecutive no-change actions so far
+    no_change_run: int = 0          # the no-change count so far (eval.no_change_counts: grasps or all)
 
 
 class BlockWorld:
@@ -70,6 +90,7 @@ class BlockWorld:
         self.px, self.n_rot = self.cfg.heightmap_px, self.cfg.n_rotations
         self.scene = Scene(self.cfg.sim_hz, self.cfg.solver_iterations)
         self.seed: int | None = None
+        self.place_release_m = place_release_m(self.task, self.cfg.place_release)
 
     # ------------------------------------------------------------------ trial start
     def reset(self, seed: int, clean: bool = False) -> Observation:
@@ -86,7 +107,8 @@ class BlockWorld:
         self.camera = HeightmapCamera(self.px, self.shift.camera_offset)
         for tries in range(MAX_INIT_TRIES):
             self.scene.build(specs)
-            self.gripper = Gripper(self.scene, self.cfg.finger_force_n, self.cfg.block_size_m)
+            self.gripper = Gripper(self.scene, self.cfg.finger_force_n, self.cfg.block_size_m,
+                                   self.place_release_m)
             if self.task == "unstack":
                 self._init_stack(rng)
             else:
@@ -129,15 +151,20 @@ class BlockWorld:
         self.scene.settle(2.0)
 
     def _valid_initial_state(self, clean: bool) -> bool:
-        """Original rule: every block inside the workspace and progress 1 at the start. ``clean``
-        (demos) also rejects a block resting on or leaning against another."""
+        """Every block inside the workspace (original), and a progress the trial can start from:
+        below 4 (project choice: a complete scene leaves nothing to do); exactly 1 for unstack (the
+        original rebuilds a tower until it stands), for ``clean`` (demos: also no block resting on
+        or leaning against another) and under ``eval.redraw_started`` (old)."""
         poses = self.scene.block_poses()
         if not np.all(in_workspace(poses[:, 0], poses[:, 1], 0.02)):
             return False
         if clean and self.task != "unstack" and not (np.all(poses[:, 2] < 0.035)
                                                      and np.all(tasks.tilt_deg(poses[:, 3:]) < 10)):
             return False  # a block landed on another, or leans: not a clean start
-        return tasks.progress(self.task, poses) == 1
+        start = tasks.progress(self.task, poses)
+        if clean or self.task == "unstack" or self.profile.eval.redraw_started:
+            return start == tasks.MIN_PROGRESS
+        return start < tasks.MAX_PROGRESS
 
     # ------------------------------------------------------------------ observing
     def block_poses(self) -> np.ndarray:
@@ -192,7 +219,10 @@ class BlockWorld:
         t1 = time.perf_counter()
         self._obs = self._render()
         changed = bool(grasp_ok) or change_detected(height, self._obs.height)
-        self.no_change_run = 0 if changed else self.no_change_run + 1
+        if changed:
+            self.no_change_run = 0
+        elif action.primitive == "grasp" or self.profile.eval.no_change_counts == "all":
+            self.no_change_run += 1   # original: only a grasp that changed nothing counts
         end_reason = self._end_reason(transition)
         timings = {"physics_s": t_phys, "render_s": time.perf_counter() - t1,
                    "sim_steps": self.gripper.sim_steps}

@@ -20,7 +20,8 @@ TRANSIT_SPEED = 1.2     # m/s
 BASE_FORCE = 40.0       # N, constraint force that drives the gripper base
 GRASP_DEPTH = 0.03      # fingertips go this far below the local top surface
 MIN_TIP_Z = 0.012       # fingertips never go closer to the table than this
-PLACE_CLEARANCE = 0.012 # a placed block is released this far above the surface under it
+PLACE_CLEARANCE = 0.012 # world.place_release=uniform: every placed block is let go this far above the
+                        # surface under it (the default takes each task's place_release_m)
 CLEAR_Z = 0.08          # approach/transit this far above the tallest thing in view
 HELD_GAP_MIN = 0.004    # jaw gap (m) above which something is between the fingers
 
@@ -47,11 +48,13 @@ def local_max_height(height: np.ndarray, x: float, y: float, half_window_m: floa
 class Gripper:
     """Drives the scene's gripper. ``held`` is the index of the block held, or None."""
 
-    def __init__(self, scene: Scene, finger_force: float, block_size: float):
+    def __init__(self, scene: Scene, finger_force: float, block_size: float,
+                 place_release_m: float = PLACE_CLEARANCE):
         self.s = scene
         self.p = scene.p
         self.finger_force = finger_force
         self.block_size = block_size
+        self.place_release_m = float(place_release_m)  # block bottom above the surface at release
         self.pos = HOME.copy()
         self.yaw = 0.0
         self.held: int | None = None
@@ -148,7 +151,8 @@ class Gripper:
         return GraspOutcome(True, block, self.hold_offset)
 
     def place(self, x: float, y: float, yaw: float, height: np.ndarray) -> bool:
-        """Carry the held block above (x, y), lower it to just above the surface there, release, retreat.
+        """Carry the held block above (x, y), lower it until its bottom is ``place_release_m`` above
+        the surface there (as read from the heightmap), release, retreat.
 
         Returns False (and does not move) when nothing is held."""
         if self.held is None:
@@ -156,7 +160,7 @@ class Gripper:
         # The centre of the footprint only: a neighbour's corner 1 cm away must not make the
         # block drop from its height.
         under = local_max_height(height, x, y, self.block_size / 2 - 0.01)
-        tip_z = under + PLACE_CLEARANCE + self.hold_offset
+        tip_z = under + self.place_release_m + self.hold_offset
         clear = max(float(height.max()) + CLEAR_Z + self.block_size, tip_z + 0.1)
         self.move([self.pos[0], self.pos[1], clear + FINGER_TIP])
         self.move([x, y, clear + FINGER_TIP], yaw)

@@ -1,7 +1,7 @@
 """Scripted progress observers and task metadata (pure numpy; no simulator import).
 
 Progress is an integer 1..4 computed from block poses alone, following the SSR-era observers
-of the original code (``shared/reference/good_robot.md`` §5). Poses are ``(n_blocks, 7)`` rows
+of the original code (docs/original_protocol.md). Poses are ``(n_blocks, 7)`` rows
 ``[x, y, z, qx, qy, qz, qw]`` of 5 cm cube centres in the world frame (metres, table top at
 z = 0, so a block resting on the table has z ~ 0.025). Blocks whose centre is above
 ``AIR_Z_M`` are held by the gripper and ignored; ``n_blocks`` may be fewer than 4.
@@ -53,11 +53,14 @@ class TaskInfo:
 
     ideal_actions: actions of a perfect trial (action-efficiency denominator).
     place_dilation_m: SPOT-Q place-mask dilation in metres; None means no place mask.
+    place_release_m: height (m) of a placed block's bottom above the surface under it when the
+        gripper lets go, under ``world.place_release=original`` (docs/original_protocol.md).
     """
 
     name: str
     ideal_actions: int
     place_dilation_m: Optional[float]
+    place_release_m: float
 
 
 @dataclass
@@ -65,6 +68,7 @@ class TaskCfg:  # mutable twin of TaskInfo so OmegaConf can merge into it in str
     name: str = "???"
     ideal_actions: int = 6
     place_dilation_m: Optional[float] = None
+    place_release_m: float = 0.01   # every task file sets it (load_task_info checks)
 
 
 def load_task_info(task: str) -> TaskInfo:
@@ -75,7 +79,10 @@ def load_task_info(task: str) -> TaskInfo:
         raise ValueError(f"missing task config {path}; every task in {TASKS} needs one")
     base = OmegaConf.structured(TaskCfg)
     OmegaConf.set_struct(base, True)
-    raw = OmegaConf.to_container(OmegaConf.merge(base, OmegaConf.load(path)), throw_on_missing=True)
+    given = OmegaConf.load(path)
+    if "place_release_m" not in given:
+        raise ValueError(f"{path}: missing place_release_m (the placed block's release height in metres)")
+    raw = OmegaConf.to_container(OmegaConf.merge(base, given), throw_on_missing=True)
     info = TaskInfo(**raw)
     if info.name != task:
         raise ValueError(f"{path}: name={info.name!r} but the file is for task {task!r}")
@@ -83,6 +90,8 @@ def load_task_info(task: str) -> TaskInfo:
         raise ValueError(f"{path}: ideal_actions={info.ideal_actions} must be >= 1")
     if info.place_dilation_m is not None and info.place_dilation_m < 0:
         raise ValueError(f"{path}: place_dilation_m={info.place_dilation_m} must be >= 0 or null")
+    if not 0.0 <= info.place_release_m <= 0.1:
+        raise ValueError(f"{path}: place_release_m={info.place_release_m} must be in 0..0.1 m")
     return info
 
 

@@ -29,6 +29,9 @@ class WorldCfg:
                                             # "shared": one yaw per tower + 0.05 rad noise (old)
     clean_test_starts: bool = False         # True: redraw until no block rests on/leans against
                                             # another (old; the original filters demos only)
+    place_release: str = "original"         # "original": a placed block is let go at its task's
+                                            # place_release_m (5 cm stack/vertical_square, 1 cm
+                                            # row/unstack); "uniform": 1.2 cm for every task (old)
 
 
 @dataclass
@@ -48,6 +51,8 @@ class SpotQCfg:
     checkpoint_every_s: float = 180.0
     eval_trials: int = 50
     eval_every_actions: int = 0     # 0: validate only at the end
+    eval_dense_from: float = 1.0    # from this fraction of train_actions, validate every half interval
+    reload_on_decline: bool = True  # the original's reload rule (ssr.spotq.reload); false = off
     threads: int = 1
 
 
@@ -71,8 +76,13 @@ class EvalCfg:
     seed_base: int = 100000         # test scenes use seed_base + 1000 * fold_index + trial
     demo_seed_base: int = 900000    # demo seeds never overlap test seeds
     val_seed_base: int = 500000     # checkpoint selection seeds, disjoint from both
-    no_change_limit: Optional[int] = 10   # end a trial as "no_change" after MORE than this many
-                                          # consecutive no-change actions (original); null = off
+    no_change_limit: Optional[int] = 10   # end a trial as "no_change" when the no-change count
+                                          # exceeds this (original: 10); null = off
+    no_change_counts: str = "grasps"      # what advances that count: "grasps" (original: a grasp
+                                          # that changed nothing; a place never does), "all" (old)
+    redraw_started: bool = False          # True: also redraw a test scene that starts at progress
+                                          # > 1 (old); the default redraws only a block outside the
+                                          # workspace or a scene already at progress 4
 
 
 @dataclass
@@ -132,10 +142,18 @@ def validate_profile(prof: Profile) -> None:
         raise ValueError("world.max_trial_actions must be >= 1")
     if w.unstack_tower_yaw not in ("independent", "shared"):
         raise ValueError(f"world.unstack_tower_yaw={w.unstack_tower_yaw!r}: valid: independent, shared")
+    if w.place_release not in ("original", "uniform"):
+        raise ValueError(f"world.place_release={w.place_release!r}: valid: original, uniform")
+    if not isinstance(prof.eval.redraw_started, bool):
+        raise ValueError(f"eval.redraw_started={prof.eval.redraw_started!r}: valid: true, false")
+    if prof.eval.no_change_counts not in ("grasps", "all"):
+        raise ValueError(f"eval.no_change_counts={prof.eval.no_change_counts!r}: valid: grasps, all")
     if prof.eval.no_change_limit is not None and prof.eval.no_change_limit < 0:
         raise ValueError(f"eval.no_change_limit={prof.eval.no_change_limit}: must be >= 0 or null (off)")
     if prof.spotq.trunk not in ("small", "densenet121"):
         raise ValueError(f"spotq.trunk={prof.spotq.trunk!r}: valid: small, densenet121")
+    if not 0.0 <= prof.spotq.eval_dense_from <= 1.0:
+        raise ValueError(f"spotq.eval_dense_from={prof.spotq.eval_dense_from}: must be in [0, 1] (a fraction of train_actions)")
     if prof.spotq.optimizer not in ("sgd", "adam"):
         raise ValueError(f"spotq.optimizer={prof.spotq.optimizer!r}; valid: sgd, adam")
     if prof.eval.trials < 1 or prof.eval.n_demos < 1:

@@ -7,10 +7,14 @@ world:
 spotq:
   trunk: small
   trunk_width: 32
-  train_actions: 10000  # the shipped policies: the 5k-action policies' learning curves were still rising
-                        # for row and vertical_square; ~30 min per task alone on one core
-  eval_trials: 20       # validation seeds for the snapshot choice and the sidecar's success_rate (not test seeds)
-  eval_every_actions: 2000  # validate every 2k actions; the best snapshot is shipped (choose_testing_snapshot)
+  train_actions: 20000  # the SPOT paper's budget (issue 20): at 10k, vertical_square validation peaked at
+                        # 6-8k and fell, and the ceiling stayed at 78%; ~80-95 min per task, two at a time
+  eval_trials: 50       # validation seeds for the snapshot choice and the sidecar's success_rate (not test
+                        # seeds): at 20 scenes a validation's standard error was ~0.1
+  eval_every_actions: 8000  # validate at 8k, then every 4k from half the budget (eval_dense_from): 8k, 12k,
+  eval_dense_from: 0.5      # 16k and the final 20k, 200 greedy trials; measured 1.3-3.6 CPU-s per trial, i.e.
+                            # ~9% (row) to ~25% (vertical_square, its failures run 30 actions) of training time
+  reload_on_decline: true   # the original's reload rule (ssr/spotq/reload.py)
   threads: 1            # train two to four tasks in parallel rather than one with 2 threads
   explore_decay: 0.9996 # the original's rate: epsilon reaches its 0.01 floor near 9.8k actions
   optimizer: adam       # paper: SGD 1e-4, momentum 0.9, over 40k actions; with 8x fewer actions we use

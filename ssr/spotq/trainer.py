@@ -26,21 +26,28 @@ the same command continues from it. The trial cut by a kill cannot be restored (
 state is not saved): its actions stay counted, it is closed as a partial trial and training
 goes on with the next seed.
 
-Every ``eval_every_actions`` actions the weights are scored by greedy success on validation
-seeds (never test seeds); at the end the final weights are scored too, and the best of them is
-shipped, ranked as the original's ``choose_testing_snapshot`` ranks snapshots: trial success
-first, then action efficiency (fewer validation actions); ties go to the later snapshot. Each
-validation is also written to the learning curve (``val_success``). The choice is written
+Every ``eval_every_actions`` actions (every half of that once ``eval_dense_from`` of the budget
+is done: the choice near the end matters most) the weights are scored by greedy success on
+``eval_trials`` validation seeds (never test or demo seeds); at the end the final weights are
+scored too, and the best of them is shipped, ranked as the original's ``choose_testing_snapshot``
+ranks snapshots: trial success first, then action efficiency (fewer validation actions); ties go
+to the later snapshot. Each validation, with its 95% Wilson interval, is written to the learning
+curve (``val_success``, ``val_ci_low``, ``val_ci_high``) and the sidecar. The choice is written
 to ``checkpoints/<profile>/spotq-<task>-s<seed>.pt`` with its sidecar.
+
+Reload rule (``spotq.reload_on_decline``, on by default; ``ssr.spotq.reload``): as the original,
+when a running success rate falls sharply below its best, the weights and optimiser state go
+back to the snapshot that set the best running trial success. Checked at the end of each
+training trial; every reload is listed in the sidecar (``reloads``) and drawn on the curve.
 """
 from __future__ import annotations
 
+import copy
 import csv
 import os
 import random
 import time
 import zlib
-from collections import deque
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Callable, Optional
@@ -55,6 +62,7 @@ from ssr.spotq.masks import action_mask
 from ssr.spotq.network import QNetwork
 from ssr.spotq.policy import (SpotQEmbedder, SpotQPolicy, checkpoint_path, evaluate_greedy, masked_argmax,
                               pretrain_command, spotq_payload)
+from ssr.spotq.reload import DeclineWatch
 from ssr.spotq.replay import ReplayBuffer
 from ssr.spotq.rewards import action_outcome, change_detected, masked_max, trial_rewards, two_step_label
 from ssr.types import Action, Observation
@@ -69,10 +77,12 @@ FAIL_ENDS = ("left_workspace", "unstable", "topple")
 PLOT_EVERY_S = 60.0
 RESUME_FORMAT = 1
 # Config keys that may change between a run and its resume; anything else must match.
-RESUMABLE_CHANGES = {"spotq": {"train_actions", "checkpoint_every_s", "eval_trials", "eval_every_actions", "threads"},
+RESUMABLE_CHANGES = {"spotq": {"train_actions", "checkpoint_every_s", "eval_trials", "eval_every_actions",
+                               "eval_dense_from", "threads"},
                      "eval": {"trials", "n_demos", "seed_base", "demo_seed_base"}, "transporter": None}
 CURVE_FIELDS = ("trial", "seed", "actions", "trial_actions", "success", "end_reason", "max_progress",
-                "grasp_rate", "place_rate", "epsilon", "train_steps", "wall_time_s", "val_success")
+                "grasp_rate", "place_rate", "epsilon", "train_steps", "wall_time_s", "val_success",
+                "val_ci_low", "val_ci_high", "reload_to")
 RANDOM_WHEN_EXPLORING = 0.5       # original: an exploring step is a random unmasked action half the time
 
 
@@ -92,6 +102,28 @@ def train_seed(task: str, trial: int, seed: int = 0) -> int:
     """Scene seed of training trial ``trial`` of run seed ``seed``: disjoint across tasks and seeds,
     and from the test (1e5 + ...), validation (5e5 + ...) and demo (9e5 + ...) seeds."""
     return SEED_STRIDE * int(seed) + TRAIN_SEED_BASE * (TASKS.index(check_task(task)) + 1) + int(trial)
+
+
+def validation_due(actions: int, cfg) -> bool:
+    """Whether a validation runs after ``actions`` training actions (before the final one):
+    every ``eval_every_actions``, and every half of that from ``eval_dense_from`` of the budget."""
+    every = int(cfg.eval_every_actions)
+    if every <= 0 or actions <= 0 or actions >= cfg.train_actions:
+        return False
+    if actions % every == 0:
+        return True
+    half = every // 2
+    return half > 0 and actions % half == 0 and actions >= cfg.eval_dense_from * cfg.train_actions
+
+
+def wilson(successes: int, n: int) -> tuple[float, float]:
+    """95% Wilson interval of a validation success rate (scipy.stats.binomtest)."""
+    from scipy.stats import binomtest
+
+    if n <= 0:
+        return (0.0, 1.0)
+    ci = binomtest(int(successes), int(n)).proportion_ci(0.95, method="wilson")
+    return float(ci.low), float(ci.high)
 
 
 def val_seeds(task: str, profile: Profile) -> list[int]:
@@ -192,9 +224,9 @@ class SpotQTrainer:
         self.best: Optional[dict] = None      # best validated snapshot {"actions", "success_rate", "n", "state_dict"}
         self.validations: list[dict] = []     # every validation: {"actions", "success_rate", "val_actions"}
         self.finished = False
-        self._recent_trials: deque = deque(maxlen=20)
-        self._recent_grasps: deque = deque(maxlen=100)
-        self._recent_places: deque = deque(maxlen=100)
+        self.watch = DeclineWatch()           # running rates for the reload rule and the progress bar
+        self.reload_target: Optional[dict] = None   # {"actions", "rate", "state_dict", "optim"}
+        self.reloads: list[dict] = []
 
     # ------------------------------------------------------------------ setup
     def _optimizer(self) -> torch.optim.Optimizer:
@@ -252,8 +284,7 @@ class SpotQTrainer:
                     obs, q = self.step(world, obs, q)
                     bar.update(1)
                     bar.set_postfix(self._postfix(), refresh=False)
-                    if self.cfg.eval_every_actions and self.c.actions % self.cfg.eval_every_actions == 0 \
-                            and self.c.actions < self.cfg.train_actions:
+                    if validation_due(self.c.actions, self.cfg):
                         self._snapshot_eval()
                     if time.monotonic() - last_ckpt >= self.cfg.checkpoint_every_s:
                         plot = time.monotonic() - last_plot >= PLOT_EVERY_S
@@ -314,6 +345,7 @@ class SpotQTrainer:
             return res.obs, q_next
         self._close_trial(partial=False, success=bool(res.success),
                           end_reason="reversal" if out.reversal and not res.done else res.end_reason)
+        self._maybe_reload()
         obs = self._start_trial(world)
         return obs, self.net.q_maps(obs.color, obs.depth, obs.primitive).cpu()
 
@@ -362,13 +394,13 @@ class SpotQTrainer:
             t.grasp_ok += success
             self.c.grasps += 1
             self.c.grasp_successes += success
-            self._recent_grasps.append(success)
+            self.watch.record("grasp", success)
         else:
             t.places += 1
             t.place_ok += success
             self.c.places += 1
             self.c.place_successes += success
-            self._recent_places.append(success)
+            self.watch.record("place", success)
 
     def _close_trial(self, partial: bool, success: bool = False, end_reason: Optional[str] = None) -> None:
         """Give the trial's actions their SPOT trial rewards and, unless partial, log the trial."""
@@ -381,7 +413,7 @@ class SpotQTrainer:
         else:
             self.c.trials += 1
             self.c.successes += success
-            self._recent_trials.append(success)
+            self.watch.record("trial", success)
             self.curve.append({
                 "trial": t.index, "seed": t.seed, "actions": self.c.actions, "trial_actions": len(t.rewards),
                 "success": int(success), "end_reason": end_reason or "", "max_progress": t.max_progress,
@@ -390,12 +422,36 @@ class SpotQTrainer:
                 "epsilon": epsilon(self.c.actions, self.cfg.explore_decay), "train_steps": self.c.train_steps,
                 "wall_time_s": round(self._clock(), 3)})
         self.trial = TrialLog(index=t.index)
+        if self.watch.new_best_trial:
+            self.watch.new_best_trial = False
+            self.reload_target = {"actions": self.c.actions, "rate": self.watch.best["trial"],
+                                  "state_dict": {k: v.detach().cpu().clone() for k, v in self.net.state_dict().items()},
+                                  "optim": copy.deepcopy(self.opt.state_dict())}
+
+    def _maybe_reload(self) -> None:
+        """The reload rule (module docstring), at the end of a training trial."""
+        if not self.cfg.reload_on_decline or self.reload_target is None:
+            return
+        reasons = self.watch.check(self.c.actions)
+        if not reasons:
+            return
+        current, target = self.watch.current(), self.reload_target
+        self.net.load_state_dict(target["state_dict"])
+        self.opt.load_state_dict(copy.deepcopy(target["optim"]))
+        self.watch.after_reload()
+        event = {"actions": self.c.actions, "train_steps": self.c.train_steps, "declined": reasons,
+                 "best": {k: round(v, 4) for k, v in self.watch.best.items()},
+                 "current": {k: round(v, 4) for k, v in current.items()}, "to_actions": target["actions"]}
+        self.reloads.append(event)
+        if self.curve:
+            self.curve[-1]["reload_to"] = target["actions"]
 
     def _postfix(self) -> dict:
         def rate(d):
             return f"{sum(d) / len(d):.2f}" if d else "-"
-        return {"eps": f"{epsilon(self.c.actions, self.cfg.explore_decay):.3f}", "trial_sr": rate(self._recent_trials),
-                "grasp": rate(self._recent_grasps), "place": rate(self._recent_places)}
+        w = self.watch.windows
+        return {"eps": f"{epsilon(self.c.actions, self.cfg.explore_decay):.3f}", "trial_sr": rate(w["trial"]),
+                "grasp": rate(w["grasp"]), "place": rate(w["place"]), "reloads": len(self.reloads)}
 
     # ------------------------------------------------------------------ validation and shipping
     def validate(self, state_dict: Optional[dict] = None) -> dict:
@@ -417,14 +473,19 @@ class SpotQTrainer:
         """choose_testing_snapshot's order: higher trial success, then fewer actions (efficiency)."""
         return (result["success_rate"], -result.get("val_actions", result["actions"]))
 
+    def _record_validation(self, result: dict, **extra) -> None:
+        """Append a validation (with its Wilson interval) to the sidecar list and the curve."""
+        lo, hi = wilson(result["successes"], result["n"])
+        self.validations.append({"actions": self.c.actions, "success_rate": result["success_rate"], "n": result["n"],
+                                 "ci": [round(lo, 4), round(hi, 4)], "val_actions": result["actions"], **extra})
+        if self.curve:
+            self.curve[-1].update(val_success=result["success_rate"], val_ci_low=round(lo, 4), val_ci_high=round(hi, 4))
+
     def _snapshot_eval(self) -> None:
         result = self.validate()
-        if self.curve:
-            self.curve[-1]["val_success"] = result["success_rate"]
         candidate = {**result, "val_actions": result["actions"], "actions": self.c.actions,
                      "train_steps": self.c.train_steps}
-        self.validations.append({"actions": self.c.actions, "success_rate": result["success_rate"],
-                                 "val_actions": result["actions"]})
+        self._record_validation(result)
         if self.best is None or self._rank(candidate) >= self._rank(self.best):
             self.best = {**candidate,
                          "state_dict": {k: v.detach().cpu().clone() for k, v in self.net.state_dict().items()}}
@@ -432,10 +493,8 @@ class SpotQTrainer:
     def ship(self) -> dict:
         """Validate the final weights (and the best snapshot), write the chosen checkpoint."""
         final = self.validate()
-        self.validations.append({"actions": self.c.actions, "success_rate": final["success_rate"],
-                                 "val_actions": final["actions"], "final": True})
+        self._record_validation(final, final=True)
         if self.curve:
-            self.curve[-1]["val_success"] = final["success_rate"]
             write_curve_csv(self.run_dir / "learning_curve.csv", self.curve)
             plot_curve(self.run_dir / "learning_curve.png", self.curve, self.curve_title)  # with the final point
         chosen, state, selected = final, None, "final"
@@ -453,7 +512,8 @@ class SpotQTrainer:
             "success_rate": chosen["success_rate"], "success_rate_n": chosen["n"],
             "success_rate_split": "validation", "val_seeds": [seeds[0], seeds[-1]] if seeds else [],
             "val_actions": final["actions"], "final_success_rate": final["success_rate"], "selected": selected,
-            "validations": self.validations,
+            "validations": self.validations, "reloads": self.reloads,
+            "reload_on_decline": bool(self.cfg.reload_on_decline),
             "grasp_success_rate": self.c.grasp_successes / max(1, self.c.grasps),
             "place_success_rate": self.c.place_successes / max(1, self.c.places),
             "n_parameters": self.net.n_parameters(), "config": asdict(self.profile),
@@ -476,6 +536,7 @@ class SpotQTrainer:
             "rng": {"numpy": self.rng.bit_generator.state, "torch": torch.get_rng_state(), "python": random.getstate()},
             "counters": asdict(self.c), "curve": self.curve, "best": self.best, "finished": self.finished,
             "validations": self.validations,
+            "reload": {"watch": self.watch.state_dict(), "target": self.reload_target, "events": self.reloads},
             "trial": {"index": t.index, "seed": t.seed, "slots": t.slots, "ids": t.ids, "rewards": t.rewards},
         }
         tmp = self.resume_path.with_name(self.resume_path.name + ".tmp")
@@ -511,9 +572,14 @@ class SpotQTrainer:
         self.trial = TrialLog(index=tr["index"], seed=tr["seed"], slots=list(tr["slots"]), ids=list(tr["ids"]),
                               rewards=list(tr["rewards"]))
         self._clock = lambda: self.c.wall_time_s
+        reload = state.get("reload")
+        if reload is not None:
+            self.watch.load_state_dict(reload["watch"])
+            self.reload_target, self.reloads = reload["target"], list(reload["events"])
+        else:   # a resume file from before the reload rule: running trial rate from the curve
+            for row in self.curve[-self.watch.windows["trial"].maxlen:]:
+                self.watch.windows["trial"].append(bool(row["success"]))
         self._close_trial(partial=True)  # the physics of the trial in flight is gone
-        for row in self.curve[-self._recent_trials.maxlen:]:
-            self._recent_trials.append(bool(row["success"]))
         return True
 
     def _check_compatible(self, state: dict) -> None:
@@ -579,6 +645,15 @@ def plot_curve(path: Path, rows: list[dict], title: str, window: int = 20) -> No
     x, y = series("val_success")
     if x.size:
         ax.plot(x, y, "o-", color="black", lw=1.5, ms=4, label="validation success (greedy)")
+        ci = [(r["actions"], r["val_success"], r["val_ci_low"], r["val_ci_high"]) for r in rows
+              if r.get("val_ci_low") not in (None, "") and r.get("val_success") not in (None, "")]
+        if ci:
+            a = np.array(ci, float)
+            ax.errorbar(a[:, 0], a[:, 1], yerr=[a[:, 1] - a[:, 2], a[:, 3] - a[:, 1]], fmt="none", ecolor="black",
+                        elinewidth=1, capsize=3, label="validation 95% Wilson interval")
+    reloads = [float(r["actions"]) for r in rows if r.get("reload_to") not in (None, "")]
+    for i, at in enumerate(reloads):
+        ax.axvline(at, color="red", ls="--", lw=1, label="reload to best snapshot" if i == 0 else None)
     ax.set_xlabel("training actions")
     ax.set_ylabel("rate (fraction of trials / actions)")
     ax.set_ylim(-0.02, 1.02)

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test sweep comparison demos pretrain bench tables clean-venv
+.PHONY: venv test test-fast sweep comparison demos pretrain bench tables clean-venv
 
 venv: $(STAMP)
 
@@ -17,8 +17,17 @@ $(STAMP): pyproject.toml
 	$(BIN)/rerun analytics disable >/dev/null 2>&1 || true
 	touch $(STAMP)
 
+# Tests run on 2 cores (pytest-xdist; the machines and CI have 2). Every test writes only under its
+# own tmp_path, so any split of them across workers is safe (tests/conftest.py). Tests are handed
+# out one at a time as a worker frees up (--maxschedchunk=1), slow ones first, so both cores stay
+# busy to the end. test-fast: all but @pytest.mark.slow (CLIs in a subprocess, > ~5 s), < 2 min.
+TEST_JOBS ?= 2
+XDIST = -n $(TEST_JOBS) --dist load --maxschedchunk=1
 test: venv
-	$(BIN)/python -m pytest -q -p no:cacheprovider
+	$(BIN)/python -m pytest -q -p no:cacheprovider $(XDIST)
+
+test-fast: venv
+	$(BIN)/python -m pytest -q -p no:cacheprovider $(XDIST) -m "not slow"
 
 sweep: venv
 	$(BIN)/python -m ssr.sweep method=ssr_ccd fold=all

@@ -1,9 +1,12 @@
 """The benchmark scripts run and print the figures the README quotes (values are not timed here)."""
 
+import pytest
+
 from ssr.bench import main as bench_main
 from ssr.spotq.bench import bench_spotq
 
 
+@pytest.mark.slow   # ~5 s (three timed training runs)
 def test_bench_spotq_reports_median_of_repeats():
     out = bench_spotq("smoke", train_actions=4, paper_rotations=0, threads=1, repeats=3)
     assert len(out["train_actions_per_s_runs"]) == 3

@@ -65,6 +65,7 @@ def test_argument_errors_exit_2_with_one_line(argv, message, capsys):
     assert message in err and len(err.strip().splitlines()) == 1 and out == ""
 
 
+@pytest.mark.slow   # a CLI in a subprocess
 def test_bad_rev_from_the_command_line_has_no_traceback():
     p = subprocess.run([sys.executable, "-m", "ssr.bench", "ab", "no-such-rev-xyz"], cwd=ROOT,
                        capture_output=True, text=True)
@@ -79,6 +80,7 @@ def _worktrees() -> set[str]:
 
 
 @pytest.mark.slow
+@pytest.mark.exclusive("git-worktrees")   # both add and remove worktrees of the checkout: never at once
 def test_ab_head_against_checkout_end_to_end():
     before = _worktrees()
     p = subprocess.run([sys.executable, "-m", "ssr.bench", "ab", "HEAD", "world", "profile=smoke", "trials=1",
@@ -99,6 +101,7 @@ def test_ab_head_against_checkout_end_to_end():
 
 
 @pytest.mark.slow
+@pytest.mark.exclusive("git-worktrees")
 def test_a_failing_run_exits_1_and_removes_the_worktree():
     before = _worktrees()
     p = subprocess.run([sys.executable, "-m", "ssr.bench", "ab", "HEAD", "world", "trials=many", "rounds=1"],

@@ -1,21 +1,19 @@
 """End-to-end on the smoke profile: shipped checkpoints + demos -> sweep -> MCAP -> tables -> viewer."""
 import json
-import subprocess
-import sys
-from pathlib import Path
 
+import pytest
+
+from conftest import run_cli
 from ssr.record import read_trial
 
-REPO = Path(__file__).resolve().parent.parent
 METHODS = "ssr_ccd,ssr_l2cd,spot_q,transporter,oracle"
 
 
 def run(*cmd):
-    proc = subprocess.run([sys.executable, *cmd], cwd=REPO, capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return proc
+    return run_cli(*cmd, timeout=900, check=True)
 
 
+@pytest.mark.slow
 def test_smoke_sweep_tables_and_viewer(tmp_path):
     out = tmp_path / "runs"
     run("-m", "ssr.sweep", f"method={METHODS}", "fold=all", "trials=1", "profile=smoke", f"out={out}",

@@ -1,13 +1,12 @@
 """Fine-tuned SSR (ssr_ccd_ft): labels, one learning step, the snapshot rule, leave-one-out, CLI + sweep."""
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from conftest import REPO, run_cli
 from ssr.checkpoints import CheckpointError
 from ssr.config import load_profile
 from ssr.demos import Demo, DemoError, DemoStep, load_demos
@@ -18,7 +17,6 @@ from ssr.spotq.network import QNetwork
 from ssr.spotq.policy import load_spotq_file
 from ssr.types import Action
 
-REPO = Path(__file__).resolve().parent.parent
 PROFILE = load_profile("smoke")
 PX, R = PROFILE.world.heightmap_px, PROFILE.world.n_rotations
 torch.set_num_threads(1)
@@ -167,20 +165,17 @@ def test_the_folds_own_policy_is_never_loaded_and_no_scene_is_built(tmp_path, mo
         build_method("ssr_ccd_ft", "row", PROFILE, checkpoint_dir=tmp_path, finetune="head")
 
 
+@pytest.mark.slow
 def test_cli_and_smoke_sweep_of_ssr_ccd_ft(tmp_path):
     ck, runs = tmp_path / "ck", tmp_path / "runs"
-    cmd = [sys.executable, "-m", "ssr.finetune", "fold=row,unstack", "profile=smoke", "steps=25", f"out={ck}",
-           "progress_bar=false", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={tmp_path}/h"]
-    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    run_cli("-m", "ssr.finetune", "fold=row,unstack", "profile=smoke", "steps=25", f"out={ck}", "progress_bar=false",
+            "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={tmp_path}/h", check=True)
     assert len(list((ck / "smoke").glob("spotq-*-ft-*-s0.pt"))) == 6
-    bad = subprocess.run([sys.executable, "-m", "ssr.finetune", "fold=row", "train=heads", f"out={ck}",
-                          f"hydra.sweep.dir={tmp_path}/h"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    bad = run_cli("-m", "ssr.finetune", "fold=row", "train=heads", f"out={ck}", f"hydra.sweep.dir={tmp_path}/h",
+                  timeout=120)
     assert bad.returncode != 0 and "expected one of [all, head]" in bad.stderr
-    proc = subprocess.run([sys.executable, "-m", "ssr.sweep", "method=ssr_ccd_ft,ssr_l2cd_ft", "fold=unstack",
-                           "trials=1", "profile=smoke", f"out={runs}", f"++method.options.checkpoint_dir={ck}",
-                           "progress_bar=false"], cwd=REPO, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    run_cli("-m", "ssr.sweep", "method=ssr_ccd_ft,ssr_l2cd_ft", "fold=unstack", "trials=1", "profile=smoke",
+            f"out={runs}", f"++method.options.checkpoint_dir={ck}", "progress_bar=false", check=True)
     rows = [json.loads(x) for x in (runs / "index.jsonl").read_text().splitlines()]
     assert sorted((r["method"], r["fold"]) for r in rows) == [("ssr_ccd_ft", "unstack"), ("ssr_l2cd_ft", "unstack")]
     assert all(r["train_steps"] == 75 and r["annotated_actions"] == 12 for r in rows)

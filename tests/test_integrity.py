@@ -5,21 +5,18 @@ import os
 import shutil
 import socket
 import subprocess
-import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
 
 import pytest
 
+from conftest import REPO, run_cli
 from ssr import claims, fingerprint as F, runs
 from ssr.config import TASKS, load_env, load_profile
 from ssr.demos import DEMO_DIR, DemoError, load_demos
 from ssr.record import RecordError, TrialWriter, check_data_crc, read_trial_metadata, validate_trial
 from ssr.trial import MAX_TRIALS, trial_path, trial_seed
-
-REPO = Path(__file__).resolve().parent.parent
-
 
 # ------------------------------------------------------------------------------- fingerprints
 
@@ -371,10 +368,10 @@ def test_entry_points_resolve():
         assert func in {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}, target
 
 
+@pytest.mark.slow
 def test_tab_completion_lists_the_choices():
     env = {**os.environ, "COMP_LINE": "ssr-sweep fold=", "COMP_POINT": "15"}
-    proc = subprocess.run([sys.executable, "-m", "ssr.sweep", "-sc", "query=bash"], cwd=REPO, capture_output=True,
-                          text=True, timeout=120, env=env)
+    proc = run_cli("-m", "ssr.sweep", "-sc", "query=bash", timeout=120, env=env)
     assert set(proc.stdout.split()) == {f"fold={f}" for f in (*TASKS, "all")}, proc.stderr
 
 
@@ -383,10 +380,17 @@ def test_ctrl_c_is_held_back_until_pybullet_has_connected():
 
     from ssr.quiet import sigint_deferred
 
-    reached_end = False
-    with pytest.raises(KeyboardInterrupt):
-        with sigint_deferred():
-            os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)       # a Python handler would have raised here
-            reached_end = True
-    assert reached_end and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    # Python's own Ctrl-C handler whatever this process inherited: pytest started in the background
+    # by a non-interactive shell (`make test &`) has SIGINT ignored, and sigint_deferred keeps an
+    # ignored SIGINT ignored.
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        reached_end = False
+        with pytest.raises(KeyboardInterrupt):
+            with sigint_deferred():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)       # a Python handler would have raised here
+                reached_end = True
+        assert reached_end and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, inherited)

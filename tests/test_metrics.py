@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import ast
 import math
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -13,8 +12,7 @@ import pytest
 from analysis import metrics as M
 from analysis import summary as S
 from analysis.io import AnalysisWarning, TrialDataError, validate_trials
-
-REPO = Path(__file__).resolve().parents[1]
+from conftest import REPO
 
 IDEAL = {"stack": 6, "unstack": 6, "row": 4, "vertical_square": 6}
 
@@ -398,4 +396,6 @@ def test_a_topple_earns_no_progress() -> None:
     out = validate_trials(rows)
     assert out["max_progress"].tolist() == [2, 1, 4]
     assert validate_trials(out)["max_progress"].tolist() == [2, 1, 4]  # validated twice: the same
-    assert validate_trials(rows.drop(columns=["end_reason"]))["max_progress"].tolist() == [4, 2, 4]
+    # The project rule needs end_reason (the default, original rule does not: tests/test_protocol_original.py)
+    assert validate_trials(rows.drop(columns=["end_reason"]), topple_scoring="project"
+                           )["max_progress"].tolist() == [4, 2, 4]

@@ -15,6 +15,7 @@ from mcap.records import Chunk, Message
 from mcap.data_stream import ReadDataStream
 from mcap.stream_reader import breakup_chunk
 
+from conftest import run_cli
 from ssr import record as R
 
 PX, N_STEPS, N_PAIRS = 16, 3, 2
@@ -282,9 +283,9 @@ def test_cli_recover_and_info(trial_file, truncated, capsys):
     assert "INCOMPLETE" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_module_cli_runs(trial_file):
-    res = subprocess.run([sys.executable, "-m", "ssr.record", "info", str(trial_file)], capture_output=True,
-                         text=True, timeout=60, cwd=Path(__file__).resolve().parent.parent)
+    res = run_cli("-m", "ssr.record", "info", trial_file, timeout=60)
     assert res.returncode == 0, res.stderr
     assert "complete; 32 messages" in res.stdout
 

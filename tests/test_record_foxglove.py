@@ -13,9 +13,9 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from conftest import REPO
 from ssr import record as R
 
-REPO = Path(__file__).resolve().parent.parent
 PX = 8
 ROW = {k: 0 for k in R.ROW_FIELDS}
 

@@ -3,13 +3,12 @@
 import csv
 import json
 import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+
+from conftest import run_cli
 
 pytest.importorskip("pybullet")
 env = pytest.importorskip("ssr.world.env")
@@ -22,7 +21,6 @@ from ssr.sweeper import BadInput, check_command_line, job_list  # noqa: E402
 from ssr.spotq.trainer import SpotQTrainer, epsilon, train_seed, val_seeds  # noqa: E402
 
 torch.set_num_threads(1)
-REPO = Path(__file__).resolve().parent.parent
 
 
 class Killed(Exception):
@@ -175,6 +173,7 @@ def test_bad_values_are_named_before_any_job_starts(tmp_path, override, want):
     assert want.format(file=file) in str(e.value) and "\n" not in str(e.value)
 
 
+@pytest.mark.slow
 def test_task_all_and_seeds_expand_to_jobs_with_their_own_run_dirs(tmp_path):
     def jobs(*args):
         return [j for batch in job_list([*args, "profile=smoke", f"run_dir={tmp_path}/r",
@@ -193,14 +192,14 @@ def test_task_all_and_seeds_expand_to_jobs_with_their_own_run_dirs(tmp_path):
     assert compose("task=all").task.name == "all"                 # --cfg job task=all shows it unexpanded
     with pytest.raises(BadInput, match="task=all reached a job"):
         resolve(compose("task=all", "profile=smoke", f"run_dir={tmp_path}/r", f"checkpoint_dir={tmp_path}/c"))
-    proc = subprocess.run([sys.executable, "-m", "ssr.pretrain", "--cfg", "job", "task=row", "profile=smoke",
-                           "profile.spotq.train_actions=7"], cwd=REPO, capture_output=True, text=True, timeout=300)
+    proc = run_cli("-m", "ssr.pretrain", "--cfg", "job", "task=row", "profile=smoke", "profile.spotq.train_actions=7",
+                   timeout=300)
     assert proc.returncode == 0 and "name: row" in proc.stdout and "train_actions: 7" in proc.stdout, proc.stderr
-    proc = subprocess.run([sys.executable, "-m", "ssr.pretrain", "--help"], cwd=REPO, capture_output=True, text=True,
-                          timeout=300)
+    proc = run_cli("-m", "ssr.pretrain", "--help", timeout=300)
     assert proc.returncode == 0 and "task=stack,row,unstack,vertical_square,all" in proc.stdout, proc.stderr
 
 
+@pytest.mark.slow
 def test_cli_trains_lists_a_failed_job_and_does_not_retrain(tmp_path, capsys):
     """task=row,stack where row's resume file is corrupt: stack still trains and ships, row is
     listed at the end, exit 1; re-running stack finds it finished."""
@@ -209,8 +208,7 @@ def test_cli_trains_lists_a_failed_job_and_does_not_retrain(tmp_path, capsys):
     bad.write_bytes(b"not a resume file")
     args = ["profile=smoke", "profile.spotq.train_actions=3", f"run_dir={tmp_path}/r", f"checkpoint_dir={tmp_path}/c",
             "progress_bar=false"]
-    proc = subprocess.run([sys.executable, "-m", "ssr.pretrain", "task=row,stack", *args, f"hydra.sweep.dir={tmp_path}/h"],
-                          cwd=REPO, capture_output=True, text=True, timeout=600)
+    proc = run_cli("-m", "ssr.pretrain", "task=row,stack", *args, f"hydra.sweep.dir={tmp_path}/h")
     errors = [x for x in proc.stderr.splitlines() if x.strip() and "pybullet build time" not in x]
     assert proc.returncode == 1 and errors[0] == "1 of 2 jobs failed (the others ran to the end):", proc.stderr
     assert errors[1].startswith(f"  row/s0: resume file {bad} is unreadable") and len(errors) == 2, proc.stderr
@@ -262,6 +260,7 @@ def test_training_seeds_change_init_and_scenes_but_not_validation(tmp_path):
         SpotQTrainer("stack", prof, run_dir=tmp_path / "c", seed=-1)
 
 
+@pytest.mark.slow   # ~5 s
 def test_same_seed_gives_an_identical_short_run(tmp_path):
     metas = []
     for name in ("x", "y"):

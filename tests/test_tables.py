@@ -21,9 +21,8 @@ import pandas as pd
 import pytest
 
 from analysis import figure, io, metrics, paper, render, summary, tables
-from test_metrics import trial  # tests/ is on sys.path (rootdir import mode)
-
-REPO = Path(__file__).resolve().parents[1]
+from conftest import REPO, run_cli  # tests/ is on sys.path (rootdir import mode)
+from test_metrics import trial
 
 
 def write_index(root: Path, rows: list[dict]) -> Path:
@@ -257,9 +256,9 @@ def test_index_rows_whose_record_is_gone_make_it_stale(tmp_path, monkeypatch) ->
     assert len(io.load_runs_dir(alone)) == 2 and calls == []
 
 
+@pytest.mark.slow
 def test_empty_input_exits_2_with_hint(tmp_path: Path) -> None:
-    proc = subprocess.run([sys.executable, str(REPO / "analysis" / "tables.py"),
-                           str(tmp_path / "nothing")], capture_output=True, text=True, cwd=tmp_path)
+    proc = run_cli(REPO / "analysis" / "tables.py", tmp_path / "nothing", cwd=tmp_path)
     assert proc.returncode == 2
     assert str(tmp_path / "nothing") in proc.stderr
     assert "python -m ssr.sweep method=ssr_ccd fold=all" in proc.stderr
@@ -589,10 +588,11 @@ def test_figure6_colours_seeds_table5_and_labels() -> None:
 
 # --- the committed comparison ----------------------------------------------------------------
 def test_committed_cpu_results_still_build(tmp_path, capsys) -> None:
-    """results/cpu-v1 (old layout, no policy_seed, no records) gives the committed numbers."""
+    """results/cpu-v1 (old layout, no policy_seed, no records) gives the committed numbers (made
+    with the earlier progress scoring, --topple-scoring project)."""
     committed = json.loads((REPO / "results" / "cpu-v1" / "tables.json").read_text())
     rc, out, err = run_main([str(REPO / "results" / "cpu-v1"), "--format", "json", "--out",
-                             str(tmp_path)], capsys)
+                             str(tmp_path), "--topple-scoring", "project"], capsys)
     assert rc == 0 and "profile cpu is compared with the paper" in err
     doc = json.loads(out)
     key = lambda r: (r["method"], r.get("task"), r["env"])  # noqa: E731

@@ -6,6 +6,7 @@ Kept apart from test_transporter_train.py (whose synthetic demo it reuses) becau
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from baselines.transporter.network import preprocess
@@ -15,6 +16,7 @@ from test_transporter_train import PX, profile, synthetic_demo  # tests/ is on s
 torch.set_num_threads(1)
 
 
+@pytest.mark.slow
 def test_overfit_reproduces_demo_actions(tmp_path):
     demo, prof = synthetic_demo(), profile()
     res = train([demo], prof, steps=450, run_dir=tmp_path / "run", checkpoint_path=None, augment=False, lr=1e-3,

@@ -134,6 +134,7 @@ def test_determinism_same_seed_same_scene_and_outcome(cpu):
     assert not np.allclose(other.block_poses(), p1)
 
 
+@pytest.mark.slow   # ~5 s a task
 @pytest.mark.parametrize("task", ["stack", "row", "unstack", "vertical_square"])
 def test_oracle_solves_every_task(task, cpu):
     world = BlockWorld(task, cpu)
@@ -153,7 +154,7 @@ def test_initial_states_start_clean(cpu):
     for task in ("stack", "row", "vertical_square", "unstack"):
         world = BlockWorld(task, cpu)
         obs = world.reset(7)
-        assert obs.progress == 1 and not obs.holding
+        assert not obs.holding and (obs.progress == 1 if task == "unstack" else obs.progress < 4)
         poses = world.block_poses()
         if task == "unstack":
             assert np.ptp(poses[:, 2]) > 0.14                 # a 4-block tower

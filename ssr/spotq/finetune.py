@@ -1,5 +1,5 @@
 """Fine-tune a SPOT-Q base policy on the test task's demos (the authors' later SSR variant;
-``shared/reference/good_robot.md`` §6 "Optional fine-tuning", ``train_offline.py``).
+``docs/original_protocol.md`` §5, "Fine-tuning"; the original's ``train_offline.py``).
 
 Recipe (:class:`FinetuneRecipe`, defaults = the original's):
 - ``steps`` = 333 optimiser steps per base policy, batch 1. Step i samples, in this order, a demo

@@ -1,4 +1,4 @@
-"""The SPOT-Q loss of one labelled action (``shared/reference/good_robot.md`` §4), shared by
+"""The SPOT-Q loss of one labelled action (``docs/original_protocol.md`` §5), shared by
 pretraining (``SpotQTrainer.backprop``) and fine-tuning (``finetune.finetune_step``).
 
 loss = Huber(Q[row, col], label) + [masked_zero_term and the argmax of the UNMASKED Q map lies

@@ -1,4 +1,4 @@
-"""SPOT-Q safe-action masks (``shared/reference/good_robot.md`` §4, "SPOT-Q action masking").
+"""SPOT-Q safe-action masks (``docs/original_protocol.md`` §5, "Masks").
 
 A mask says where a primitive may act on the heightmap; it is the same for every rotation.
 Object pixels are those higher than ``OBJECT_HEIGHT_M`` above the table.

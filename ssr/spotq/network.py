@@ -1,4 +1,4 @@
-"""Good Robot's fully convolutional SPOT-Q network with rotate / rotate-back (good_robot.md §1-2).
+"""Good Robot's fully convolutional SPOT-Q network with rotate / rotate-back (``docs/original_protocol.md`` §5).
 
 One sub-network per primitive ("grasp", "place"). Each has a colour trunk and a depth trunk
 (``ssr.spotq.trunks``) whose features are concatenated, then the original head:

@@ -1,4 +1,4 @@
-"""Surprise-prioritised experience replay (``shared/reference/good_robot.md`` §4).
+"""Surprise-prioritised experience replay (``docs/original_protocol.md`` §5).
 
 Each entry is one executed action: the observation before it (colour uint8, depth float16
 metres), the action, its success flag, its progress reward, its label and the network's last

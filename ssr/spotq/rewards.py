@@ -1,4 +1,4 @@
-"""SPOT rewards and labels (``shared/reference/good_robot.md`` §4): progress reward, two-step
+"""SPOT rewards and labels (``docs/original_protocol.md`` §5): progress reward, two-step
 Bellman label with the SPOT-Q masked bootstrap, and the SPOT trial reward.
 
 Rewards are in "progress units": a successful action is worth (base reward 1) x (task progress

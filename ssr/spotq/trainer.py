@@ -1,4 +1,4 @@
-"""SPOT-Q training on the simulated world (``shared/reference/good_robot.md`` §4).
+"""SPOT-Q training on the simulated world (``docs/original_protocol.md`` §5).
 
 One training action:
 1. Q maps of the observation (all rotations, the primitive the gripper state implies).

@@ -99,16 +99,18 @@ def sq_dists(H: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
 
 
 class ASEMap:
-    """One frame's ASEs for one primitive: ``H`` (A, D) contiguous, and ``sqnorm`` (A,), the
-    squared row norms in H's dtype, computed once (a demo frame's map serves a whole trial)."""
+    """One frame's ASEs for one primitive: ``H`` (A, D) contiguous, and its row norms ``norm``
+    and squared row norms ``sqnorm`` (A,), float64 (computed in H's dtype), made once: a demo
+    frame's map serves a whole trial."""
 
-    __slots__ = ("H", "sqnorm")
+    __slots__ = ("H", "norm", "sqnorm")
 
     def __init__(self, H: torch.Tensor):
         if H.ndim != 2:
             raise ValueError(f"an ASE map is (A, D), got shape {tuple(H.shape)}")
         self.H = H.contiguous()
-        self.sqnorm = torch.linalg.vector_norm(self.H, dim=1).square_()
+        self.sqnorm = torch.linalg.vector_norm(self.H, dim=1).square_().to(torch.float64)
+        self.norm = self.sqnorm.sqrt()
 
     @property
     def shape(self) -> torch.Size:
@@ -236,11 +238,11 @@ def near_argmin(M: ASEMap, h: torch.Tensor, valid: torch.Tensor | None, side: st
     h = h.to(H.dtype)
     h64 = h.to(torch.float64)
     hn = float(h64 @ h64)
-    s = (M.sqnorm.to(torch.float64) - 2.0 * (H @ h).to(torch.float64)).add_(hn)
+    s = (M.sqnorm - 2.0 * (H @ h).to(torch.float64)).add_(hn)
     if not bool(torch.isfinite(s).all()) or not math.isfinite(hn):
         return _argmin(sq_dists(H, h), valid, side)   # overflow or NaN: the reference's messages
     u = torch.finfo(H.dtype).eps / 2 + 2.0 ** -53
-    err = (M.sqnorm.to(torch.float64).sqrt_().add_(math.sqrt(hn))).square_().mul_(2 * (D + 2) * u)
+    err = (M.norm + math.sqrt(hn)).square_().mul_(2 * (D + 2) * u)
     lo, hi = s - err, s + err
     if valid is not None:
         lo_v, hi_v = lo[valid], hi[valid]

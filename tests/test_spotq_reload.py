@@ -105,8 +105,9 @@ def _faking_factory(good_actions: int):
     return make
 
 
-@pytest.mark.slow
-def test_a_forced_decline_reloads_the_best_snapshot_and_records_it(tmp_path, monkeypatch):
+def _collapsing_trainer(tmp_path, monkeypatch, **spotq):
+    """A 30-action smoke trainer whose grasp rate collapses after 4 actions, with windows of 1
+    trial and 2 grasps / places and no 1000-action wait, so the reload rule can fire in a test."""
     pytest.importorskip("pybullet")
     from ssr.spotq.trainer import SpotQTrainer
 
@@ -114,9 +115,14 @@ def test_a_forced_decline_reloads_the_best_snapshot_and_records_it(tmp_path, mon
     monkeypatch.setattr(rl, "TRIAL_WINDOW", 1)
     monkeypatch.setattr(rl, "PRIMITIVE_WINDOW", 2)
     torch.set_num_threads(1)
-    prof = load_profile("smoke", {"spotq": {"checkpoint_every_s": 0.0, "train_actions": 30}})
-    trainer = SpotQTrainer("stack", prof, run_dir=tmp_path / "run", checkpoint_dir=tmp_path / "ck",
-                           progress_bar=False, world_factory=_faking_factory(good_actions=4))
+    prof = load_profile("smoke", {"spotq": {"checkpoint_every_s": 0.0, "train_actions": 30, **spotq}})
+    return SpotQTrainer("stack", prof, run_dir=tmp_path / "run", checkpoint_dir=tmp_path / "ck",
+                        progress_bar=False, world_factory=_faking_factory(good_actions=4))
+
+
+@pytest.mark.slow
+def test_a_forced_decline_reloads_the_best_snapshot_and_records_it(tmp_path, monkeypatch):
+    trainer = _collapsing_trainer(tmp_path, monkeypatch)
     snapshots = []
     real = trainer._maybe_reload
 
@@ -138,14 +144,5 @@ def test_a_forced_decline_reloads_the_best_snapshot_and_records_it(tmp_path, mon
 
 @pytest.mark.slow
 def test_reload_off_never_reloads(tmp_path, monkeypatch):
-    pytest.importorskip("pybullet")
-    from ssr.spotq.trainer import SpotQTrainer
-
-    monkeypatch.setattr(rl, "RELOAD_AFTER_ACTIONS", 0)
-    monkeypatch.setattr(rl, "TRIAL_WINDOW", 1)
-    monkeypatch.setattr(rl, "PRIMITIVE_WINDOW", 2)
-    prof = load_profile("smoke", {"spotq": {"checkpoint_every_s": 0.0, "train_actions": 30,
-                                            "reload_on_decline": False}})
-    meta = SpotQTrainer("stack", prof, run_dir=tmp_path / "run", checkpoint_dir=tmp_path / "ck",
-                        progress_bar=False, world_factory=_faking_factory(good_actions=4)).run()
+    meta = _collapsing_trainer(tmp_path, monkeypatch, reload_on_decline=False).run()
     assert meta["reloads"] == [] and meta["reload_on_decline"] is False

@@ -136,10 +136,14 @@ def _create(path: Path) -> Optional[Claim]:
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
     except FileExistsError:
         return None
-    info = _me()
-    with os.fdopen(fd, "w") as f:
-        json.dump(info, f)
-    return Claim(path, info)
+    try:
+        info = _me()
+        with os.fdopen(fd, "w") as f:
+            json.dump(info, f)
+        return Claim(path, info)
+    except BaseException:   # a Ctrl-C (or any error) before the caller holds the claim: leave none behind
+        path.unlink(missing_ok=True)
+        raise
 
 
 def claim_path(record: str | os.PathLike) -> Path:

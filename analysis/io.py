@@ -1,7 +1,7 @@
 """Load and validate per-trial rows (DESIGN.md "Contracts": the per-trial record).
 
 Sources: a sweep's ``RUNS_DIR`` (its ``index.jsonl`` when fresh, else the ``trial_*.mcap``
-records through ``ssr.record.read_trial_summary``) and external CSV/parquet tables with the
+records through ``ssr.records.read_trial_summary``) and external CSV/parquet tables with the
 same columns (e.g. a real robot's log). A sweep's records lie at
 ``OUT/<method>/<fold>[/<env>]/trial_NNN.mcap`` (one training run per policy) or
 ``OUT/<method>/<fold>[/<env>]/s<k>/trial_NNN.mcap`` (policy seed k); folders whose name starts
@@ -13,7 +13,7 @@ are never read. Problems are never silent: bad columns or values raise
 missing: it is 0 then, as for every record made before policy seeds.
 
 Only ``trial_<digits>.mcap`` files outside hidden folders are records (the rule of
-``ssr.runs.is_record``): ``*.recovered.mcap``, ``.damaged/`` and ``.hydra/`` are never read.
+``ssr.harness.runs.is_record``): ``*.recovered.mcap``, ``.damaged/`` and ``.hydra/`` are never read.
 
 ``had_reversal`` may be missing (column or value): it is derived from ``progress_seq``. When
 both are present and disagree, ``progress_seq`` (the evidence) wins and a warning counts the
@@ -265,7 +265,7 @@ def _score_progress(out: pd.DataFrame, topple: pd.Series, rule: Optional[str], s
 
 def _fix_reversals(out: pd.DataFrame, source: str) -> None:
     """had_reversal from progress_seq: any drop from one reading to the next, the initial progress
-    (when the row has it) included, as ``ssr.trial.had_reversal`` records it: a trial may start
+    (when the row has it) included, as ``ssr.harness.trial.had_reversal`` records it: a trial may start
     above progress 1, and a first action that undoes that progress is a reversal."""
     start = _initial(out)
     derived = pd.Series([detect_reversal(seq, initial=start[i]) for i, seq in out["progress_seq"].items()],
@@ -444,9 +444,9 @@ def _read_records(root: Path, files: Sequence[Path]) -> tuple[list[dict], list[s
     if not files:
         return [], []
     try:
-        from ssr.record import RecordError, read_trial_summary
+        from ssr.records import RecordError, read_trial_summary
     except ImportError as e:
-        raise RuntimeError(f"{root} has {len(files)} trial records but ssr.record cannot be "
+        raise RuntimeError(f"{root} has {len(files)} trial records but ssr.records cannot be "
                            f"imported to read them ({e})") from e
     rows, corrupt = [], []
     for f in files:

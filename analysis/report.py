@@ -10,7 +10,7 @@ JavaScript. The URL query pre-sets the filters and the order, e.g.
 ``index.html?method=ssr_ccd&fold=row&success=0&sort=actions&desc=1``.
 
 Each trial whose MCAP record exists gets a thumbnail of its last colour heightmap (read with
-``ssr.record.read_trial``) and links to the record, its video (``<record>.mp4`` or
+``ssr.records.read_trial``) and links to the record, its video (``<record>.mp4`` or
 ``<stem>.mp4`` beside it) and its Rerun file (``.rrd`` likewise) where those exist. The tie
 rate is the fraction of decisions whose ``n_tied`` (candidates tied at the best score) is above
 one; it is blank when the decisions do not record ``n_tied``.
@@ -89,7 +89,7 @@ def tie_rate(decisions: Sequence[dict]) -> Optional[float]:
 
 def trial_media(record: Path, px: int) -> dict:
     """Thumbnail, tie rate and end reason from a record; {} when it cannot be read."""
-    from ssr.record import RecordError, read_trial
+    from ssr.records import RecordError, read_trial
 
     try:
         rec = read_trial(record)

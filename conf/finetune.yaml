@@ -1,6 +1,6 @@
 # python -m ssr.finetune fold=<task|all> profile=<profile> [seed=k] [train=all|head] [key=value ...]
 # Fine-tunes the fold's three base policies on its demos (good_robot.md §6 "Optional fine-tuning").
-# Always a Hydra multirun (no -m needed) on the project's sweeper (ssr/sweeper.py): one job per
+# Always a Hydra multirun (no -m needed) on the project's sweeper (ssr/harness/sweeper.py): one job per
 # (fold, seed); fold=all / fold=row,stack / fold=glob(*) and seed=0,1,2 sweep; every job is checked
 # before any starts and a failed job does not stop the others. --cfg job prints one job's config.
 defaults:
@@ -34,7 +34,7 @@ force: false                # re-train even when a matching fine-tuned checkpoin
 hydra:
   mode: MULTIRUN
   sweeper:
-    app: ssr.finetune:APP   # fine-tuning's hooks for ssr/sweeper.py (checks, labels, the Ctrl-C line)
+    app: ssr.finetune:APP   # fine-tuning's hooks for ssr/harness/sweeper.py (checks, labels, the Ctrl-C line)
   job:
     chdir: false
   sweep:

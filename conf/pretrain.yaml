@@ -1,5 +1,5 @@
 # python -m ssr.pretrain task=<task|all> profile=<profile> seed=<k> [key=value ...]   (or: ssr-pretrain ...)
-# Always a Hydra multirun (no -m needed) on the project's sweeper (ssr/sweeper.py): one job per
+# Always a Hydra multirun (no -m needed) on the project's sweeper (ssr/harness/sweeper.py): one job per
 # (task, seed). task and profile are config groups and sweep the Hydra way: task=row,stack
 # task=glob(*stack) task=choice(row,unstack) task=all; seed=0,1,2 or seed=range(3). Profile keys
 # are overridden with their path, e.g. profile.spotq.train_actions=2000, and a misspelt key is one
@@ -25,7 +25,7 @@ progress_bar: true
 hydra:
   mode: MULTIRUN
   sweeper:
-    app: ssr.pretrain:APP   # pretraining's hooks for ssr/sweeper.py (checks, labels, the Ctrl-C line)
+    app: ssr.pretrain:APP   # pretraining's hooks for ssr/harness/sweeper.py (checks, labels, the Ctrl-C line)
   job:
     chdir: false
   sweep:

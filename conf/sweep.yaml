@@ -19,13 +19,13 @@ overwrite: null        # null: a trial made with other inputs stops the job; cha
 threads: 1             # torch threads per job: 1 (default) is the same for every launcher; 0 = auto
                        # (SLURM_CPUS_PER_TASK, else the launcher's cpus_per_task, else CPU affinity / n_jobs)
 progress_bar: true
-video: null            # first:N (or all): trial_NNN.mp4 beside the first N records (ssr.video)
-view: null             # live: stream every finished trial to a Rerun viewer (ssr.view.stream_trial)
+video: null            # first:N (or all): trial_NNN.mp4 beside the first N records (ssr.viz.video)
+view: null             # live: stream every finished trial to a Rerun viewer (ssr.viz.rerun.stream_trial)
 
 hydra:
   mode: MULTIRUN
   sweeper:
-    app: ssr.sweep:APP   # the sweep's hooks for ssr/sweeper.py: its checks, the closing table, the Ctrl-C line
+    app: ssr.sweep:APP   # the sweep's hooks for ssr/harness/sweeper.py: its checks, the closing table, the Ctrl-C line
   job:
     chdir: false
   sweep:

@@ -5,11 +5,11 @@
     python -m ssr.finetune fold=all hydra/launcher=slurm hydra.launcher.partition=P
     python -m ssr.finetune fold=row train=head                   # ablation: head-only fine-tuning
 
-A Hydra multirun (no ``-m``) on the project's sweeper (``ssr.sweeper``: ``fold=all``, every job
+A Hydra multirun (no ``-m``) on the project's sweeper (``ssr.harness.sweeper``: ``fold=all``, every job
 checked before any starts, a failed job listed at the end without stopping the others, a
 one-line Ctrl-C with the resume command): each job is one (fold, seed). For each base policy b of
 ``ssr.methods.other_tasks(fold)`` it loads ``checkpoints/<profile>/spotq-<b>-s<seed>.pt``, the
-fold's demo files (never a test scene) and runs the recipe of ``ssr.spotq.finetune`` (keys of
+fold's demo files (never a test scene) and runs the recipe of ``ssr.methods.spotq.finetune`` (keys of
 ``conf/finetune.yaml``), writing ``<out>/<profile>/spotq-<b>-ft-<fold>-s<seed>.pt`` and its sidecar.
 A re-run skips a checkpoint whose sidecar matches the base checkpoint, demos and recipe. Each
 finished base policy prints one JSON line.
@@ -26,9 +26,9 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from ssr.config import CONF_DIR, TASKS, Profile, validate_profile
-from ssr.spotq.finetune import FinetuneRecipe
-from ssr.sweeper import App, BadInput, JobFailed, typed
+from ssr.core.config import CONF_DIR, TASKS, Profile, validate_profile
+from ssr.methods.spotq.finetune import FinetuneRecipe
+from ssr.harness.sweeper import App, BadInput, JobFailed, typed
 
 
 @dataclass
@@ -50,8 +50,8 @@ ConfigStore.instance().store(name="finetune_schema", node=FinetuneJobCfg)
 
 def final_frame(path: Path):
     """(colour, depth stack) of a demo file's frame after its last action, or None if absent."""
-    from ssr.demos import depth_stack
-    from ssr.record import read_trial
+    from ssr.records.demos import depth_stack
+    from ssr.records import read_trial
 
     rec = read_trial(path)
     colors, heights = rec.images["/live/color"], rec.images["/live/depth"]
@@ -67,10 +67,10 @@ def finetune_base(base: str, fold: str, profile: Profile, seed: int, recipe: Fin
     """Fine-tune base policy ``base`` on ``fold``'s demos and save it; returns its sidecar."""
     import torch
 
-    from ssr.checkpoints import CheckpointError, git_commit, read_sidecar, save_checkpoint, sha256_file
-    from ssr.demos import demo_path, load_demos
-    from ssr.spotq import finetune as ft
-    from ssr.spotq.policy import checkpoint_path, load_spotq, spotq_payload
+    from ssr.core.checkpoints import CheckpointError, git_commit, read_sidecar, save_checkpoint, sha256_file
+    from ssr.records.demos import demo_path, load_demos
+    from ssr.methods.spotq import finetune as ft
+    from ssr.methods.spotq.policy import checkpoint_path, load_spotq, spotq_payload
 
     paths = [demo_path(fold, profile.name, i, demo_dir) for i in range(profile.eval.n_demos)]
     demos = load_demos(fold, profile.name, profile.eval.n_demos, demo_dir)
@@ -106,7 +106,7 @@ def finetune_base(base: str, fold: str, profile: Profile, seed: int, recipe: Fin
 
 
 def _rel(p: Path) -> str:
-    from ssr.checkpoints import REPO
+    from ssr.core.checkpoints import REPO
 
     p = Path(p).resolve()
     return str(p.relative_to(REPO)) if p.is_relative_to(REPO) else str(p)
@@ -143,7 +143,7 @@ def _recipe(job: FinetuneJobCfg) -> FinetuneRecipe:
 
 
 def _out_dir(job: FinetuneJobCfg) -> Path:
-    from ssr.checkpoints import REPO
+    from ssr.core.checkpoints import REPO
 
     return REPO / (job.out or job.checkpoint_dir)
 
@@ -153,8 +153,8 @@ def run_job(cfg: DictConfig | FinetuneJobCfg) -> list[dict]:
     BadInput or JobFailed (a missing base checkpoint or demo), one line each."""
     import torch
 
-    from ssr.checkpoints import REPO, CheckpointError
-    from ssr.demos import DemoError
+    from ssr.core.checkpoints import REPO, CheckpointError
+    from ssr.records.demos import DemoError
     from ssr.methods import other_tasks
     from ssr.sweep import job_threads
 
@@ -202,7 +202,7 @@ def main(cfg: DictConfig) -> list[dict]:
 def cli() -> None:
     """Entry point (``python -m ssr.finetune``): names and keys are checked first (one line, exit 2),
     then Hydra runs with the command line as given."""
-    from ssr.sweeper import check_command_line
+    from ssr.harness.sweeper import check_command_line
 
     check_command_line(sys.argv[1:], APP)
     main()

@@ -8,13 +8,13 @@
 
 Each job is one (task, seed): ``SpotQTrainer`` trains it with resume state and learning curves
 in ``<run_dir>/<profile>/<task>/s<seed>/`` and ships ``<checkpoint_dir>/<profile>/spotq-<task>-s<seed>.pt``
-with its sidecar (``ssr.spotq.trainer``; both paths relative to the repository root unless
+with its sidecar (``ssr.methods.spotq.trainer``; both paths relative to the repository root unless
 absolute). ``task`` is the config group conf/task/ (``task=row,stack``, ``task=glob(*stack)``,
 ``task=choice(row,unstack)``, ``task=all``: the four tasks) and ``seed`` sweeps like the sweep's
 ``policy_seed`` (``seed=0,1,2``, ``seed=range(3)``). Profile keys are overridden as
-``profile.<section>.<key>=value`` and checked against the typed schema (``ssr.config``).
+``profile.<section>.<key>=value`` and checked against the typed schema (``ssr.core.config``).
 
-The project's sweeper (``ssr.sweeper``) checks every job before any starts (one line, exit 2),
+The project's sweeper (``ssr.harness.sweeper``) checks every job before any starts (one line, exit 2),
 keeps going when a job fails and lists the failures at the end (exit 1), and turns Ctrl-C into
 one line with the resume command. Re-running the same command resumes each interrupted run from
 its last resume state; a finished run is not retrained. Each finished job prints one JSON line
@@ -32,9 +32,9 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from ssr.config import CONF_DIR, TASKS, Profile, validate_profile
-from ssr.provenance import REPO
-from ssr.sweeper import App, BadInput, JobFailed, typed, writable_dir
+from ssr.core.config import CONF_DIR, TASKS, Profile, validate_profile
+from ssr.core.provenance import REPO
+from ssr.harness.sweeper import App, BadInput, JobFailed, typed, writable_dir
 from ssr.world.tasks import TASK_INFO, TaskCfg
 
 PROG = "python -m ssr.pretrain"
@@ -77,7 +77,7 @@ class PretrainJob:
 
     @property
     def checkpoint(self) -> Path:
-        from ssr.spotq.policy import checkpoint_path
+        from ssr.methods.spotq.policy import checkpoint_path
 
         return checkpoint_path(self.task, self.profile.name, self.checkpoint_dir, self.seed)
 
@@ -119,8 +119,8 @@ def run_job(cfg: DictConfig) -> dict:
     """Train (or resume, or find finished) one (task, seed) and print its JSON line; returns the
     shipped checkpoint's sidecar. Raises BadInput or JobFailed (one line each)."""
     job = resolve(cfg)
-    from ssr.checkpoints import CheckpointError
-    from ssr.spotq.trainer import ResumeError, pretrain
+    from ssr.core.checkpoints import CheckpointError
+    from ssr.methods.spotq.trainer import ResumeError, pretrain
     from ssr.sweep import bar_position, job_threads
 
     threads = job_threads(job.threads if job.threads is not None else job.profile.spotq.threads)
@@ -167,7 +167,7 @@ def main(cfg: DictConfig) -> dict:
 def cli() -> None:
     """Entry point (``python -m ssr.pretrain``, ``ssr-pretrain``): names and keys are checked first
     (one line, exit 2), then Hydra runs with the command line as given."""
-    from ssr.sweeper import check_command_line
+    from ssr.harness.sweeper import check_command_line
 
     check_command_line(sys.argv[1:], APP)
     main()

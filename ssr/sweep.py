@@ -8,11 +8,11 @@
 Each job is one (method, fold, policy_seed). Trials go to
 ``OUT/<method>/<fold>/s<policy_seed>/trial_NNN.mcap`` (``.../s<k>/<env>/...`` off the nominal sim;
 OUT defaults to ``runs/<profile>``), each trial's summary row to ``OUT/index.jsonl`` (see
-``ssr.runs``). A resume redoes only what is not complete and identical: every trial has a
-fingerprint (``ssr.fingerprint``); matching complete trials are skipped, damaged records are moved
+``ssr.harness.runs``). A resume redoes only what is not complete and identical: every trial has a
+fingerprint (``ssr.harness.fingerprint``); matching complete trials are skipped, damaged records are moved
 to ``OUT/.damaged/`` and redone, and records made with other inputs stop the job unless
-``overwrite=changed``. Per-trial claims (``ssr.claims``) let several sweeps share one OUT.
-``ssr.sweeper`` expands ``all``, checks every job before any starts, and ends with a table.
+``overwrite=changed``. Per-trial claims (``ssr.harness.claims``) let several sweeps share one OUT.
+``ssr.harness.sweeper`` expands ``all``, checks every job before any starts, and ends with a table.
 """
 from __future__ import annotations
 
@@ -27,8 +27,8 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from ssr.config import CONF_DIR, TASKS, EnvCfg, Profile, validate_profile
-from ssr.sweeper import App, BadInput, JobFailed, choices, typed, writable_dir  # noqa: F401 (re-exported)
+from ssr.core.config import CONF_DIR, TASKS, EnvCfg, Profile, validate_profile
+from ssr.harness.sweeper import App, BadInput, JobFailed, choices, typed, writable_dir  # noqa: F401 (re-exported)
 
 SEED_RANGES = ("seed_base", "val_seed_base", "demo_seed_base")
 
@@ -92,7 +92,7 @@ def check_out(out: Path) -> None:
 
 def _check_seed_ranges(profile: Profile) -> None:
     """Test scenes, validation scenes and demo scenes each use seed_base + 1000 * fold + [0, 1000)."""
-    from ssr.trial import MAX_TRIALS
+    from ssr.harness.trial import MAX_TRIALS
 
     span = MAX_TRIALS * len(TASKS)
     starts = {k: int(getattr(profile.eval, k)) for k in SEED_RANGES}
@@ -111,9 +111,9 @@ def _legacy_records(out: Path, method: str, fold: str, env: str) -> Optional[Pat
 
 def resolve(cfg: DictConfig) -> Job:
     """Check one job's composed config and return it typed; BadInput names what is wrong."""
-    from ssr import hooks
+    from ssr.harness import hooks
     from ssr.methods import METHODS
-    from ssr.trial import MAX_TRIALS
+    from ssr.harness.trial import MAX_TRIALS
 
     schema: SweepCfg = typed(cfg, SweepCfg, "python -m ssr.sweep")
     method, fold = schema.method.name, schema.fold
@@ -205,10 +205,10 @@ def run_job(cfg: DictConfig) -> dict:
     dict (label, method, fold, policy_seed, env, out, trials, complete, successes, ran, skipped,
     busy, damaged, redone); raises BadInput or JobFailed (one line each)."""
     job = resolve(cfg)
-    from ssr.checkpoints import CheckpointError
-    from ssr.demos import DemoError
-    from ssr.hooks import HookError
-    from ssr.record import RecordError
+    from ssr.core.checkpoints import CheckpointError
+    from ssr.records.demos import DemoError
+    from ssr.harness.hooks import HookError
+    from ssr.records import RecordError
 
     try:
         return _run(job)
@@ -223,13 +223,13 @@ def _run(job: Job) -> dict:
     import torch
     from tqdm import tqdm
 
-    from ssr import hooks
-    from ssr.claims import clear_if_stale, holder, try_claim
-    from ssr.fingerprint import diff, fingerprint, trial_inputs
+    from ssr.harness import hooks
+    from ssr.harness.claims import clear_if_stale, holder, try_claim
+    from ssr.harness.fingerprint import diff, fingerprint, trial_inputs
     from ssr.methods import build_method
-    from ssr.record import RecordError, read_trial_metadata
-    from ssr.runs import inspect, quarantine, row_of, sync_index, upsert_row
-    from ssr.trial import checkpoint_hashes, demo_hashes, run_trial, trial_path, trial_seed
+    from ssr.records import RecordError, read_trial_metadata
+    from ssr.harness.runs import inspect, quarantine, row_of, sync_index, upsert_row
+    from ssr.harness.trial import checkpoint_hashes, demo_hashes, run_trial, trial_path, trial_seed
 
     torch.set_num_threads(job_threads(job.threads))
     say = functools.partial(tqdm.write, file=sys.stderr)
@@ -366,7 +366,7 @@ def summary_table(results: Sequence[dict]) -> str:
 
 def _interrupted(jobs: Sequence[Job], t0: float) -> str:
     """How many trials finished since t0 (records written) and where they are."""
-    from ssr.runs import record_files
+    from ssr.harness.runs import record_files
 
     outs = list(dict.fromkeys(j.out for j in jobs))
     n = sum(sum(p.stat().st_mtime >= t0 for p in record_files(out)) for out in outs if out.is_dir())
@@ -400,7 +400,7 @@ def main(cfg: DictConfig) -> dict:
 def cli() -> None:
     """Entry point (``python -m ssr.sweep``, ``ssr-sweep``): names and keys are checked first (one
     line, exit 2), then Hydra runs with the command line as given."""
-    from ssr.sweeper import check_command_line
+    from ssr.harness.sweeper import check_command_line
 
     check_command_line(sys.argv[1:], APP)
     main()

@@ -2,8 +2,8 @@
 
 import pytest
 
-from ssr.bench import main as bench_main
-from ssr.spotq.bench import bench_spotq
+from ssr.bench.cli import main as bench_main
+from ssr.bench.spotq import bench_spotq
 
 
 @pytest.mark.slow   # ~5 s (three timed training runs)

@@ -1,4 +1,4 @@
-"""ssr.bench_ab: figure extraction and speedup maths, argument errors, and one real A/B run."""
+"""ssr.bench.ab: figure extraction and speedup maths, argument errors, and one real A/B run."""
 
 import json
 import subprocess
@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from ssr.bench import main as bench_main
-from ssr.bench_ab import FIGURES, ROOT, lookup, summarize, table_rows
+from ssr.bench.cli import main as bench_main
+from ssr.bench.ab import FIGURES, ROOT, lookup, summarize, table_rows
 
 WORLD_OLD = {"actions_per_s": {"random": 15.0, "oracle": 8.0}}  # an old REV: no actions_per_cpu_s
 WORLD_NEW = {"actions_per_s": {"random": 15.0, "oracle": 10.0}, "actions_per_cpu_s": {"oracle": 11.0}}

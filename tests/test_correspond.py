@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from ssr.correspond import f_corr, f_corr_batched, f_corr_full, select_pair, sq_dists
-from ssr.world.geometry import action_xy, flat_index
+from ssr.methods.see_spot_run.correspond import f_corr, f_corr_batched, f_corr_full, select_pair, sq_dists
+from ssr.core.geometry import action_xy, flat_index
 
 torch.set_num_threads(1)
 
@@ -284,7 +284,7 @@ def test_batched_runs_at_full_size_and_matches_the_reference():
 
 
 def test_select_pair_ties_counts_and_breaks_by_l2cd():
-    from ssr.correspond import select_pair_ties
+    from ssr.methods.see_spot_run.correspond import select_pair_ties
     C = np.array([[0.014, 0.0], [0.0, 0.007]])
     L2 = np.array([[0.5, 0.9], [0.3, 0.1]])
     assert select_pair_ties(C) == (0, 1, 2)                       # first tied pair, row-major
@@ -298,7 +298,7 @@ def test_select_pair_ties_counts_and_breaks_by_l2cd():
 
 
 def test_distances_are_float64_and_argmin_ignores_float64_noise():
-    from ssr.correspond import quantise, sq_dists
+    from ssr.methods.see_spot_run.correspond import quantise, sq_dists
     H = torch.tensor([[1.0, 2.0], [3.0, 4.0]], dtype=torch.float32)
     d = sq_dists(H, torch.tensor([0.0, 0.0]))
     assert d.dtype == torch.float64 and d.tolist() == [5.0, 25.0]

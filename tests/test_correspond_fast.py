@@ -1,4 +1,4 @@
-"""The fast distance path (ssr.correspond.near_argmin) against the float64 reference, to the
+"""The fast distance path (ssr.methods.see_spot_run.correspond.near_argmin) against the float64 reference, to the
 last quantum: same argmin, same distance bits, on random, tie-heavy and near-duplicate maps."""
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from ssr.correspond import ASEMap, _argmin, f_corr_batched, f_corr_maps, near_argmin, sq_dists
-from ssr.world.geometry import action_xy
+from ssr.methods.see_spot_run.correspond import ASEMap, _argmin, f_corr_batched, f_corr_maps, near_argmin, sq_dists
+from ssr.core.geometry import action_xy
 
 R, PX = 4, 16
 A = R * PX * PX

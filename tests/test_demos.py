@@ -2,10 +2,11 @@
 import numpy as np
 import pytest
 
-from ssr.config import TASKS, load_profile
-from ssr.demos import ClickRecorder, DemoError, load_demo, load_demos, save_demo
-from ssr.trial import trial_seed
-from ssr.world.geometry import world_to_pixel
+from ssr.core.config import TASKS, load_profile
+from ssr.records.demos import DemoError, load_demo, load_demos, save_demo
+from ssr.demos import ClickRecorder
+from ssr.harness.trial import trial_seed
+from ssr.core.geometry import world_to_pixel
 
 
 @pytest.mark.parametrize("profile", ["cpu", "smoke"])

@@ -4,7 +4,7 @@ import json
 import pytest
 
 from conftest import run_cli
-from ssr.record import read_trial
+from ssr.records import read_trial
 
 METHODS = "ssr_ccd,ssr_l2cd,spot_q,transporter,oracle"
 

@@ -7,15 +7,15 @@ import pytest
 import torch
 
 from conftest import REPO, run_cli
-from ssr.checkpoints import CheckpointError
-from ssr.config import load_profile
-from ssr.demos import Demo, DemoError, DemoStep, load_demos
+from ssr.core.checkpoints import CheckpointError
+from ssr.core.config import load_profile
+from ssr.records.demos import Demo, DemoError, DemoStep, load_demos
 from ssr.methods import build_method
-from ssr.spotq import finetune as ft
-from ssr.spotq.masks import action_mask
-from ssr.spotq.network import QNetwork
-from ssr.spotq.policy import load_spotq_file
-from ssr.types import Action
+from ssr.methods.spotq import finetune as ft
+from ssr.methods.spotq.masks import action_mask
+from ssr.methods.spotq.network import QNetwork
+from ssr.methods.spotq.policy import load_spotq_file
+from ssr.core.types import Action
 
 PROFILE = load_profile("smoke")
 PX, R = PROFILE.world.heightmap_px, PROFILE.world.n_rotations
@@ -132,7 +132,7 @@ def test_kept_snapshot_is_a_copy_of_that_step_and_runs_are_deterministic():
 
 
 def test_the_folds_own_policy_is_never_loaded_and_no_scene_is_built(tmp_path, monkeypatch):
-    import ssr.spotq.policy as sp
+    import ssr.methods.spotq.policy as sp
     import ssr.world.env as env
     from ssr.finetune import FinetuneJobCfg, run_job
 
@@ -185,9 +185,9 @@ def test_fold_all_and_seeds_expand_to_checked_jobs_with_the_same_paths(capsys):
     """The sweeper's job list for fold=all seed=0,1,2, each job composed and checked as before launch."""
     from hydra import compose, initialize_config_dir
 
-    from ssr.config import CONF_DIR, TASKS
+    from ssr.core.config import CONF_DIR, TASKS
     from ssr.finetune import APP, _out_dir, resolve
-    from ssr.sweeper import BadInput, check_command_line, job_list
+    from ssr.harness.sweeper import BadInput, check_command_line, job_list
 
     jobs = [j for batch in job_list(["fold=all", "seed=0,1,2", "profile=smoke"], APP) for j in batch]
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):

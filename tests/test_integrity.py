@@ -12,11 +12,11 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO, run_cli
-from ssr import claims, fingerprint as F, runs
-from ssr.config import TASKS, load_env, load_profile
-from ssr.demos import DEMO_DIR, DemoError, load_demos
-from ssr.record import RecordError, TrialWriter, check_data_crc, read_trial_metadata, validate_trial
-from ssr.trial import MAX_TRIALS, trial_path, trial_seed
+from ssr.harness import claims, fingerprint as F, runs
+from ssr.core.config import TASKS, load_env, load_profile
+from ssr.records.demos import DEMO_DIR, DemoError, load_demos
+from ssr.records import RecordError, TrialWriter, check_data_crc, read_trial_metadata, validate_trial
+from ssr.harness.trial import MAX_TRIALS, trial_path, trial_seed
 
 # ------------------------------------------------------------------------------- fingerprints
 
@@ -329,7 +329,7 @@ def test_demos_cli_bad_input_is_one_line(args, want):
 
 
 def test_record_cli_bad_paths_are_one_line(tmp_path, capsys):
-    from ssr.record import main
+    from ssr.records import main
 
     (tmp_path / "notes.txt").write_text("hello")
     for arg, want in ((tmp_path / "none.mcap", "no such file"), (tmp_path, "is a folder"),
@@ -341,7 +341,7 @@ def test_record_cli_bad_paths_are_one_line(tmp_path, capsys):
 
 
 def test_recovered_copy_is_never_read_by_the_tables(tmp_path, capsys):
-    from ssr.record import main
+    from ssr.records import main
 
     path = write_record(tmp_path)
     assert main(["recover", str(path)]) == 0
@@ -378,7 +378,7 @@ def test_tab_completion_lists_the_choices():
 def test_ctrl_c_is_held_back_until_pybullet_has_connected():
     import signal
 
-    from ssr.quiet import sigint_deferred
+    from ssr.harness.quiet import sigint_deferred
 
     # Python's own Ctrl-C handler whatever this process inherited: pytest started in the background
     # by a non-interactive shell (`make test &`) has SIGINT ignored, and sigint_deferred keeps an

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from ssr.policy import SSRPolicy
-from ssr.types import Action, Observation
-from ssr.world.geometry import flat_index, pixel_to_world
+from ssr.methods.see_spot_run.policy import SSRPolicy
+from ssr.core.types import Action, Observation
+from ssr.core.geometry import flat_index, pixel_to_world
 
 torch.set_num_threads(1)
 

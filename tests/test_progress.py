@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from ssr.config import TASKS
+from ssr.core.config import TASKS
 from ssr.world import tasks
 from ssr.world.tasks import (TASK_INFO, classify_transition, is_reversal, progress, row_size,
                              stack_height, tilt_deg, vertical_square_score)

@@ -5,11 +5,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ssr.config import load_profile
-from ssr.types import Action
+from ssr.core.config import load_profile
+from ssr.core.types import Action
 from ssr.world import tasks
 from ssr.world.env import BlockWorld
-from ssr.trial import trial_seed
+from ssr.harness.trial import trial_seed
 
 
 @pytest.fixture(scope="module")
@@ -136,7 +136,7 @@ def test_record_had_reversal_matches_the_analysis_definition(task):
     tower; a topple is a rise): the record's flag must equal what analysis/io derives from the
     progress, or every such unstack record prints a "had_reversal disagrees" warning."""
     from analysis.metrics import detect_reversal
-    from ssr.trial import had_reversal
+    from ssr.harness.trial import had_reversal
 
     progress = [1, 2, 1, 2, 3]                 # initial progress, then one per action
     assert had_reversal(task, progress) is True

@@ -10,13 +10,13 @@ import pytest
 
 from analysis.io import validate_trials
 from analysis.metrics import scored_max_progress
-from ssr.config import load_profile
-from ssr.fingerprint import fingerprint, trial_inputs
-from ssr.trial import trial_seed
-from ssr.types import Action
+from ssr.core.config import load_profile
+from ssr.harness.fingerprint import fingerprint, trial_inputs
+from ssr.harness.trial import trial_seed
+from ssr.core.types import Action
 from ssr.world import tasks
 from ssr.world.env import BlockWorld, place_release_m
-from ssr.world.geometry import world_to_pixel
+from ssr.core.geometry import world_to_pixel
 from ssr.world.primitives import MAX_OPENING, PLACE_CLEARANCE
 
 
@@ -118,9 +118,9 @@ def test_which_initial_states_are_redrawn(cpu):
 
 
 def test_a_trial_may_start_at_progress_2_and_its_record_validates(cpu, tmp_path, recwarn):
-    from baselines.scripted import OraclePolicy
-    from ssr.config import EnvCfg
-    from ssr.trial import run_trial
+    from ssr.methods.scripted import OraclePolicy
+    from ssr.core.config import EnvCfg
+    from ssr.harness.trial import run_trial
 
     summary = run_trial("oracle", OraclePolicy("row"), "row", 0, cpu, EnvCfg(), tmp_path / "t.mcap")
     assert summary["initial_progress"] == 2 and summary["success"]
@@ -181,7 +181,7 @@ def test_bad_switch_values_name_the_valid_ones():
     with pytest.raises(ValueError, match="no_change_counts='places': valid: grasps, all"):
         load_profile("smoke", {"eval": {"no_change_counts": "places"}})
     with pytest.raises(ValueError, match="redraw_started"):
-        from ssr.config import validate_profile
+        from ssr.core.config import validate_profile
         prof = load_profile("smoke")
         validate_profile(replace(prof, eval=replace(prof.eval, redraw_started="yes")))
 

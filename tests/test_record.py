@@ -1,4 +1,4 @@
-"""ssr.record: a synthetic 3-step, 2-pair trial of 16x16 heightmaps written and read back."""
+"""ssr.records: a synthetic 3-step, 2-pair trial of 16x16 heightmaps written and read back."""
 from __future__ import annotations
 
 import json
@@ -16,7 +16,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.stream_reader import breakup_chunk
 
 from conftest import run_cli
-from ssr import record as R
+from ssr import records as R
 
 PX, N_STEPS, N_PAIRS = 16, 3, 2
 METADATA = {"trial": {"method": "ssr_ccd", "fold": 1, "task": "row", "env": "sim", "trial": 3, "seed": 42,

@@ -14,7 +14,7 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from conftest import REPO
-from ssr import record as R
+from ssr import records as R
 
 PX = 8
 ROW = {k: 0 for k in R.ROW_FIELDS}
@@ -108,9 +108,9 @@ def test_one_message_per_topic_and_step(tmp_path):
 
 
 def test_scene_update_after_every_step_of_a_smoke_trial(tmp_path):
-    from ssr.config import load_env, load_profile
+    from ssr.core.config import load_env, load_profile
     from ssr.methods import build_method
-    from ssr.trial import run_trial
+    from ssr.harness.trial import run_trial
 
     profile, env = load_profile("smoke"), load_env("sim")
     path = tmp_path / "trial_000.mcap"

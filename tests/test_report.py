@@ -29,7 +29,7 @@ def heightmap(k: int) -> tuple[np.ndarray, np.ndarray]:
 def write_runs(root: Path) -> list[dict]:
     """ssr_ccd (records whose decisions carry n_tied) and ssr_l2cd (without), policy seeds 0 and
     1 in the OUT/<method>/<fold>/s<k>/ layout, 2 trials each; one record has a video and an rrd."""
-    record = pytest.importorskip("ssr.record")
+    record = pytest.importorskip("ssr.records")
     rows = []
     for m in ("ssr_ccd", "ssr_l2cd"):
         for s in (0, 1):

@@ -1,12 +1,12 @@
-"""Inference with each BatchNorm folded into its conv (ssr.spotq.trunks.SmallTrunk): the same
+"""Inference with each BatchNorm folded into its conv (ssr.methods.spotq.trunks.SmallTrunk): the same
 function as conv -> BN -> ReLU to float rounding, refolded after every optimiser step."""
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from ssr.config import load_profile
-from ssr.spotq.network import QNetwork
+from ssr.core.config import load_profile
+from ssr.methods.spotq.network import QNetwork
 
 
 def _unfolded_q(net: QNetwork, color, depth, primitive: str) -> torch.Tensor:

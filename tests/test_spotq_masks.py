@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from ssr.spotq.masks import action_mask, dilation_radius_px
+from ssr.methods.spotq.masks import action_mask, dilation_radius_px
 
 PX = 64
 

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 import torch
 
-from ssr.config import load_profile
-from ssr.spotq.network import ASE_DIM, QNetwork, rotate
-from ssr.spotq.trunks import DenseNet121Trunk, densenet_feature_keys
-from ssr.world.geometry import rotation_angle
+from ssr.core.config import load_profile
+from ssr.methods.spotq.network import ASE_DIM, QNetwork, rotate
+from ssr.methods.spotq.trunks import DenseNet121Trunk, densenet_feature_keys
+from ssr.core.geometry import rotation_angle
 
 torch.set_num_threads(1)
 

@@ -3,13 +3,13 @@ import numpy as np
 import pytest
 import torch
 
-from ssr.checkpoints import CheckpointError, save_checkpoint
-from ssr.config import load_profile
-from ssr.spotq.masks import action_mask
-from ssr.spotq.network import QNetwork
-from ssr.spotq.policy import (SpotQPolicy, checkpoint_path, load_spotq, load_spotq_file, masked_argmax,
+from ssr.core.checkpoints import CheckpointError, save_checkpoint
+from ssr.core.config import load_profile
+from ssr.methods.spotq.masks import action_mask
+from ssr.methods.spotq.network import QNetwork
+from ssr.methods.spotq.policy import (SpotQPolicy, checkpoint_path, load_spotq, load_spotq_file, masked_argmax,
                               spotq_payload)
-from ssr.types import Observation
+from ssr.core.types import Observation
 
 torch.set_num_threads(1)
 

@@ -1,4 +1,4 @@
-"""The original trainer's reload rule (ssr.spotq.reload) and the validation schedule."""
+"""The original trainer's reload rule (ssr.methods.spotq.reload) and the validation schedule."""
 from __future__ import annotations
 
 import dataclasses
@@ -7,9 +7,9 @@ import json
 import pytest
 import torch
 
-from ssr.config import load_profile
-from ssr.spotq import reload as rl
-from ssr.spotq.reload import DeclineWatch, declined
+from ssr.core.config import load_profile
+from ssr.methods.spotq import reload as rl
+from ssr.methods.spotq.reload import DeclineWatch, declined
 
 
 # ---------------------------------------------------------------- the rule on hand-built rates
@@ -61,7 +61,7 @@ def test_watch_flags_a_new_best_trial_rate_and_round_trips():
 
 # ---------------------------------------------------------------- the validation schedule
 def test_validation_schedule_densifies_near_the_end():
-    from ssr.spotq.trainer import validation_due
+    from ssr.methods.spotq.trainer import validation_due
 
     cfg = dataclasses.replace(load_profile("cpu").spotq, train_actions=20000, eval_every_actions=4000,
                               eval_dense_from=0.6)
@@ -71,8 +71,8 @@ def test_validation_schedule_densifies_near_the_end():
 
 
 def test_validation_seeds_are_disjoint_from_test_and_demo_seeds():
-    from ssr.spotq.trainer import train_seed, val_seeds
-    from ssr.config import TASKS
+    from ssr.methods.spotq.trainer import train_seed, val_seeds
+    from ssr.core.config import TASKS
 
     prof = load_profile("cpu", {"spotq": {"eval_trials": 60}})
     ev = prof.eval
@@ -109,7 +109,7 @@ def _collapsing_trainer(tmp_path, monkeypatch, **spotq):
     """A 30-action smoke trainer whose grasp rate collapses after 4 actions, with windows of 1
     trial and 2 grasps / places and no 1000-action wait, so the reload rule can fire in a test."""
     pytest.importorskip("pybullet")
-    from ssr.spotq.trainer import SpotQTrainer
+    from ssr.methods.spotq.trainer import SpotQTrainer
 
     monkeypatch.setattr(rl, "RELOAD_AFTER_ACTIONS", 0)
     monkeypatch.setattr(rl, "TRIAL_WINDOW", 1)

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 import torch
 
-from ssr.spotq.replay import ReplayBuffer
-from ssr.types import Action
+from ssr.methods.spotq.replay import ReplayBuffer
+from ssr.core.types import Action
 
 PX = 8
 

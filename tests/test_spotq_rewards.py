@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from ssr.spotq.rewards import action_outcome, change_detected, masked_max, trial_rewards, two_step_label
+from ssr.methods.spotq.rewards import action_outcome, change_detected, masked_max, trial_rewards, two_step_label
 
 
 def test_trial_reward_perfect_stack():

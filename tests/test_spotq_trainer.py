@@ -13,12 +13,12 @@ from conftest import run_cli
 pytest.importorskip("pybullet")
 env = pytest.importorskip("ssr.world.env")
 
-from ssr.config import CONF_DIR, load_profile  # noqa: E402
+from ssr.core.config import CONF_DIR, load_profile  # noqa: E402
 from ssr.pretrain import APP, resolve, run_job  # noqa: E402
-from ssr.spotq.loss import spotq_loss  # noqa: E402
-from ssr.spotq.policy import load_spotq  # noqa: E402
-from ssr.sweeper import BadInput, check_command_line, job_list  # noqa: E402
-from ssr.spotq.trainer import SpotQTrainer, epsilon, train_seed, val_seeds  # noqa: E402
+from ssr.methods.spotq.loss import spotq_loss  # noqa: E402
+from ssr.methods.spotq.policy import load_spotq  # noqa: E402
+from ssr.harness.sweeper import BadInput, check_command_line, job_list  # noqa: E402
+from ssr.methods.spotq.trainer import SpotQTrainer, epsilon, train_seed, val_seeds  # noqa: E402
 
 torch.set_num_threads(1)
 

@@ -16,11 +16,11 @@ import pytest
 import torch
 
 from conftest import REPO, run_cli
-from ssr.config import load_env, load_profile
+from ssr.core.config import load_env, load_profile
 from ssr.methods import build_method
-from ssr.record import read_trial, read_trial_summary
-from ssr.runs import record_files
-from ssr.trial import run_trial, trial_path, trial_seed
+from ssr.records import read_trial, read_trial_summary
+from ssr.harness.runs import record_files
+from ssr.harness.trial import run_trial, trial_path, trial_seed
 
 SMOKE = ("profile=smoke", "progress_bar=false")
 
@@ -102,7 +102,7 @@ def test_fingerprint_mismatch_stops_and_overwrite_changed_redoes(tmp_path):
 
 @pytest.mark.slow
 def test_resume_repairs_damage_and_a_kill_between_rename_and_index(tmp_path):
-    from ssr.claims import claim_path
+    from ssr.harness.claims import claim_path
 
     out = tmp_path / "runs"
     base = ("method=random", "fold=row", "trials=5", *SMOKE, f"out={out}")
@@ -185,7 +185,7 @@ def compose(*overrides):
     from hydra import compose as hydra_compose, initialize_config_dir
 
     import ssr.sweep  # noqa: F401  (registers the schema)
-    from ssr.config import CONF_DIR
+    from ssr.core.config import CONF_DIR
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return hydra_compose("sweep", overrides=list(overrides))
@@ -200,19 +200,18 @@ def compose(*overrides):
     ("policy_seed=-1", "policy_seed=-1: training seeds are >= 0"),
     ("overwrite=all", "overwrite='all': the only value is overwrite=changed"),
     ("video=first3", "video='first3': expected video=first:N (N >= 1, e.g. first:3) or video=all"),
-    ("video=first:2", "video=first:2 needs ssr.video_not_in_this_checkout.write_trial_video, but "
-                      "ssr.video_not_in_this_checkout is not in this checkout; run without video= or update the code"),
+    ("video=first:2", "video=first:2 needs ssr.viz.video.no_such_writer, which this checkout's ssr.viz.video lacks"),
     ("view=window", "view='window': the only view is view=live"),
     ("profile.eval.val_seed_base=101000", "profile.eval.seed_base=100000 and profile.eval.val_seed_base=101000 are "
                                           "closer than 4000"),
     ("out=/proc/self/nope", "out=/proc/self/nope cannot be written"),
 ])
 def test_bad_values_are_named(tmp_path, monkeypatch, override, want):
-    from ssr import hooks
+    from ssr.harness import hooks
     from ssr.sweep import BadInput, resolve
 
-    monkeypatch.setattr(hooks, "VIDEO_HOOK", ("ssr.video", "write_trial_video") if "first:2" not in override
-                        else ("ssr.video_not_in_this_checkout", "write_trial_video"))
+    monkeypatch.setattr(hooks, "VIDEO_HOOK", ("ssr.viz.video", "write_trial_video") if "first:2" not in override
+                        else ("ssr.viz.video", "no_such_writer"))
     with pytest.raises(BadInput) as e:
         resolve(compose("method=oracle", "fold=row", "profile=smoke", f"out={tmp_path}", "trials=2", override))
     assert want in str(e.value) and "\n" not in str(e.value)
@@ -220,12 +219,12 @@ def test_bad_values_are_named(tmp_path, monkeypatch, override, want):
 
 def test_video_and_live_view_hooks(tmp_path, monkeypatch):
     """video=first:N writes trial_NNN.mp4 beside the first N records (and, on a resume, for complete
-    trials that lack one); view=live hands every finished record to ssr.view.stream_trial."""
-    import ssr.view
+    trials that lack one); view=live hands every finished record to ssr.viz.rerun.stream_trial."""
+    import ssr.viz.rerun
     from ssr.sweep import run_job
 
     streamed = []
-    monkeypatch.setattr(ssr.view, "stream_trial", streamed.append, raising=False)
+    monkeypatch.setattr(ssr.viz.rerun, "stream_trial", streamed.append, raising=False)
     out = tmp_path / "runs"
     base = ("method=oracle", "fold=row", "profile=smoke", "progress_bar=false", f"out={out}", "trials=2")
     got = run_job(compose(*base, "video=first:1", "view=live"))
@@ -238,7 +237,7 @@ def test_video_and_live_view_hooks(tmp_path, monkeypatch):
 
 def test_unknown_names_list_the_valid_ones(capsys):
     from ssr.sweep import APP
-    from ssr.sweeper import check_command_line
+    from ssr.harness.sweeper import check_command_line
 
     for argv, want in ((["method=ssr_cc", "fold=all"], "unknown method 'ssr_cc'; valid: ssr_ccd, ssr_l2cd"),
                        (["method=oracle", "fold=stacks"], "valid: stack, row, unstack, vertical_square, all"),
@@ -259,7 +258,7 @@ def test_unknown_names_list_the_valid_ones(capsys):
 def test_hydra_syntax_expands_to_jobs():
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    from ssr.sweeper import group_values
+    from ssr.harness.sweeper import group_values
 
     parse = OverridesParser.create().parse_override
     assert group_values(parse("fold=all")) == ["stack", "row", "unstack", "vertical_square"]
@@ -275,7 +274,7 @@ def test_hydra_syntax_expands_to_jobs():
 
 def test_methods_without_learned_parts_run_once_over_policy_seeds(capsys):
     from ssr.sweep import APP
-    from ssr.sweeper import job_list
+    from ssr.harness.sweeper import job_list
 
     jobs = [j for b in job_list(["method=oracle,spot_q", "fold=row", "policy_seed=0,1,2"], APP) for j in b]
     seeds = {m: sorted(j[-1] if m == "oracle" else j for j in jobs if f"method={m}" in j) for m in ("oracle", "spot_q")}

@@ -167,8 +167,8 @@ def test_bad_external_table_exits_1_naming_the_column(tmp_path: Path, capsys) ->
 
 
 def fake_record_module(calls: list[str]) -> types.ModuleType:
-    """Stand-in for ssr.record: reads a JSON row; "garbage" content is a corrupt record."""
-    mod = types.ModuleType("ssr.record")
+    """Stand-in for ssr.records: reads a JSON row; "garbage" content is a corrupt record."""
+    mod = types.ModuleType("ssr.records")
 
     class RecordError(Exception):
         pass
@@ -196,7 +196,7 @@ def make_records(root: Path) -> list[dict]:
 def test_corrupt_and_tmp_records_counted_in_one_warning(tmp_path, monkeypatch, capsys) -> None:
     # A stand-in reader pins the counting logic; the real-MCAP version is the last test below.
     calls: list[str] = []
-    monkeypatch.setitem(sys.modules, "ssr.record", fake_record_module(calls))
+    monkeypatch.setitem(sys.modules, "ssr.records", fake_record_module(calls))
     make_records(tmp_path)
     d = tmp_path / "ssr_ccd" / "stack"
     (d / "trial_002.mcap").write_text("garbage")
@@ -214,7 +214,7 @@ def test_corrupt_and_tmp_records_counted_in_one_warning(tmp_path, monkeypatch, c
 
 def test_index_freshness(tmp_path, monkeypatch) -> None:
     calls: list[str] = []
-    monkeypatch.setitem(sys.modules, "ssr.record", fake_record_module(calls))
+    monkeypatch.setitem(sys.modules, "ssr.records", fake_record_module(calls))
     rows = make_records(tmp_path)
     index = write_index(tmp_path, rows)  # rows without "path": matched by (method, fold, trial)
     assert len(io.load_runs_dir(tmp_path)) == 2 and calls == []
@@ -235,7 +235,7 @@ def test_index_rows_whose_record_is_gone_make_it_stale(tmp_path, monkeypatch) ->
     # A record deleted (to be redone) or moved to .damaged/ after it was indexed must not be
     # counted from its old index row: the index is rebuilt from the records that exist.
     calls: list[str] = []
-    monkeypatch.setitem(sys.modules, "ssr.record", fake_record_module(calls))
+    monkeypatch.setitem(sys.modules, "ssr.records", fake_record_module(calls))
     rows = make_records(tmp_path)
     paths = [f"ssr_ccd/stack/trial_{i:03d}.mcap" for i in range(2)]
     write_index(tmp_path, [dict(r, path=p) for r, p in zip(rows, paths)])
@@ -288,7 +288,7 @@ def test_thousand_trials_build_every_table(tmp_path: Path, capsys) -> None:
 
 
 def test_real_mcap_records_with_a_truncated_one(tmp_path: Path, capsys) -> None:
-    record = pytest.importorskip("ssr.record")
+    record = pytest.importorskip("ssr.records")
     d = tmp_path / "ssr_ccd" / "stack"
     rows = [trial("ssr_ccd", "stack", [1, 2, 3, 4], True, 0),
             trial("ssr_ccd", "stack", [1, 2, 1, 2], False, 1)]
@@ -333,7 +333,7 @@ def seeded_rows(outcomes: dict[int, list[bool]], method: str = "ssr_ccd",
 
 def test_old_and_new_sweep_layouts(tmp_path, monkeypatch) -> None:
     calls: list[str] = []
-    monkeypatch.setitem(sys.modules, "ssr.record", fake_record_module(calls))
+    monkeypatch.setitem(sys.modules, "ssr.records", fake_record_module(calls))
     old, new = tmp_path / "old", tmp_path / "new"
     make_records(old)  # OUT/<method>/<fold>/trial_NNN.mcap, rows without policy_seed
     for s in (0, 1):  # OUT/<method>/<fold>/s<k>/trial_NNN.mcap; the seed only in the path
@@ -361,7 +361,7 @@ def test_old_and_new_sweep_layouts(tmp_path, monkeypatch) -> None:
 
 def test_damaged_recovered_and_duplicated_records(tmp_path, monkeypatch) -> None:
     calls: list[str] = []
-    monkeypatch.setitem(sys.modules, "ssr.record", fake_record_module(calls))
+    monkeypatch.setitem(sys.modules, "ssr.records", fake_record_module(calls))
     rows = make_records(tmp_path)
     d = tmp_path / "ssr_ccd" / "stack"
     (d / "trial_000.recovered.mcap").write_text(json.dumps(rows[0]))  # `record recover` output

@@ -10,13 +10,13 @@ import pytest
 import torch
 from torch import nn
 
-from ssr.types import Action
-from ssr.world.geometry import pixel_to_world, resolution, unflat_index, world_to_pixel
-from baselines.transporter.attention import Attention
-from baselines.transporter.augment import rotate_about_centre, sample_se2, se2_point, se2_warp_image, warp
-from baselines.transporter.network import FILL, TransporterModel, preprocess
-from baselines.transporter.transport import Transport
-from baselines.transporter.train import Sample, make_item
+from ssr.core.types import Action
+from ssr.core.geometry import pixel_to_world, resolution, unflat_index, world_to_pixel
+from ssr.methods.transporter.attention import Attention
+from ssr.methods.transporter.augment import rotate_about_centre, sample_se2, se2_point, se2_warp_image, warp
+from ssr.methods.transporter.network import FILL, TransporterModel, preprocess
+from ssr.methods.transporter.transport import Transport
+from ssr.methods.transporter.train import Sample, make_item
 
 torch.set_num_threads(1)
 PX = 32

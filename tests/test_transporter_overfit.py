@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from baselines.transporter.network import preprocess
-from baselines.transporter.train import samples_from_demos, train
+from ssr.methods.transporter.network import preprocess
+from ssr.methods.transporter.train import samples_from_demos, train
 from test_transporter_train import PX, profile, synthetic_demo  # tests/ is on sys.path (pytest rootdir-less import)
 
 torch.set_num_threads(1)

@@ -1,4 +1,4 @@
-"""TransporterNet training, resume, checkpoint and policy, on synthetic demos (stand-ins for ssr.demos)."""
+"""TransporterNet training, resume, checkpoint and policy, on synthetic demos (stand-ins for ssr.records.demos)."""
 from __future__ import annotations
 
 import math
@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 import torch
 
-from ssr.checkpoints import CheckpointError, load_checkpoint
-from ssr.config import load_profile
-from ssr.types import Action, Observation
-from ssr.world.geometry import pixel_to_world, resolution
-from baselines.transporter.agent import TransporterPolicy, build_transporter
-from baselines.transporter.network import TransporterModel, preprocess
-from baselines.transporter.train import TransporterTrainError, main, samples_from_demos, train
+from ssr.core.checkpoints import CheckpointError, load_checkpoint
+from ssr.core.config import load_profile
+from ssr.core.types import Action, Observation
+from ssr.core.geometry import pixel_to_world, resolution
+from ssr.methods.transporter.agent import TransporterPolicy, build_transporter
+from ssr.methods.transporter.network import TransporterModel, preprocess
+from ssr.methods.transporter.train import TransporterTrainError, main, samples_from_demos, train
 
 torch.set_num_threads(1)
 PX = 32
@@ -191,15 +191,15 @@ def test_cli_errors_list_valid_names():
 
 @pytest.fixture
 def fake_demo_module(monkeypatch):
-    """ssr.demos stand-in: load_demos(task, profile_name, n) -> n synthetic demos of that task."""
+    """ssr.records.demos stand-in: load_demos(task, profile_name, n) -> n synthetic demos of that task."""
     calls = []
 
     def load_demos(task, profile_name, n):
         calls.append((task, profile_name, n))
         return [synthetic_demo(seed=900 + i, task=task) for i in range(n)]
 
-    monkeypatch.setitem(sys.modules, "ssr.demos", types.ModuleType("ssr.demos"))
-    sys.modules["ssr.demos"].load_demos = load_demos
+    monkeypatch.setitem(sys.modules, "ssr.records.demos", types.ModuleType("ssr.records.demos"))
+    sys.modules["ssr.records.demos"].load_demos = load_demos
     return calls
 
 

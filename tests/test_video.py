@@ -1,4 +1,4 @@
-"""ssr.video: one frame per step, the Fig. 5 marks where the layout puts them, folders of runs."""
+"""ssr.viz.video: one frame per step, the Fig. 5 marks where the layout puts them, folders of runs."""
 from __future__ import annotations
 
 import sys
@@ -13,7 +13,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from test_view import PX, write  # noqa: E402
 
-from ssr import fig5, record as R, video, view  # noqa: E402
+from ssr.viz import fig5, video, rerun as view  # noqa: E402
+from ssr import records as R
 
 
 def n_frames(mp4: Path) -> tuple[int, tuple[int, int]]:

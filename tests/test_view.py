@@ -1,4 +1,4 @@
-"""ssr.view and ssr.fig5: the Fig. 5 view of hand-built decisions, read back from the .rrd with
+"""ssr.viz.rerun and ssr.viz.fig5: the Fig. 5 view of hand-built decisions, read back from the .rrd with
 rerun.chunk.RrdReader; run folders, filters, bad input, the live logger."""
 from __future__ import annotations
 
@@ -7,13 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssr import fig5
-from ssr import record as R
+from ssr.viz import fig5
+from ssr import records as R
 
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
-from ssr import view  # noqa: E402
+from ssr.viz import rerun as view  # noqa: E402
 
 PX = 16                       # Layout.for_px(16): gap 2, live frame at x = 18
 ROW = {k: 0 for k in R.ROW_FIELDS}

@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from ssr.config import load_env, load_profile
-from ssr.types import Action
+from ssr.core.config import load_env, load_profile
+from ssr.core.types import Action
 from ssr.world.demonstrator import VARIANTS, Oracle
 from ssr.world.env import BlockWorld
-from ssr.world.geometry import face_yaw, nearest_rotation, pixel_to_world, world_to_pixel
+from ssr.core.geometry import face_yaw, nearest_rotation, pixel_to_world, world_to_pixel
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-# TransporterNet (Zeng et al. 2020), reimplemented in PyTorch (baselines/transporter/) and trained on
+# TransporterNet (Zeng et al. 2020), reimplemented in PyTorch (ssr/methods/transporter/) and trained on
 # the test task's own N demos (no task-to-task transfer): python -m baselines.transporter.train fold=<task>
 # Sizes, steps and learning rate are in the profile's `transporter:` section.
 #

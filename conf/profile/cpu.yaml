@@ -14,7 +14,7 @@ spotq:
   eval_every_actions: 8000  # validate at 8k, then every 4k from half the budget (eval_dense_from): 8k, 12k,
   eval_dense_from: 0.5      # 16k and the final 20k, 200 greedy trials; measured 1.3-3.6 CPU-s per trial, i.e.
                             # ~9% (row) to ~25% (vertical_square, its failures run 30 actions) of training time
-  reload_on_decline: true   # the original's reload rule (ssr/spotq/reload.py)
+  reload_on_decline: true   # the original's reload rule (ssr/methods/spotq/reload.py)
   threads: 1            # train two to four tasks in parallel rather than one with 2 threads
   explore_decay: 0.9996 # the original's rate: epsilon reaches its 0.01 floor near 9.8k actions
   optimizer: adam       # paper: SGD 1e-4, momentum 0.9, over 40k actions; with 8x fewer actions we use

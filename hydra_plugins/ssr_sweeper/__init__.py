@@ -1,7 +1,7 @@
 """This project's Hydra sweeper, registered where Hydra looks for plugins (the ``hydra_plugins``
-namespace package). Hydra's basic sweeper does the cartesian product; ``ssr.sweeper.sweep`` adds
+namespace package). Hydra's basic sweeper does the cartesian product; ``ssr.harness.sweeper.sweep`` adds
 ``all``, the checks before launch, the failure list and the closing summary, with the per-app
-parts taken from the app named by ``hydra.sweeper.app`` (see ``ssr/sweeper.py``)."""
+parts taken from the app named by ``hydra.sweeper.app`` (see ``ssr/harness/sweeper.py``)."""
 from typing import Any, List, Optional
 
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
@@ -9,7 +9,7 @@ from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 
 class SSRSweeper(BasicSweeper):
     """Configured by ``conf/hydra/sweeper/ssr.yaml``; ``app`` is ``module:attribute`` of an
-    ``ssr.sweeper.App`` (set by each app's primary config)."""
+    ``ssr.harness.sweeper.App`` (set by each app's primary config)."""
 
     def __init__(self, max_batch_size: Optional[int] = None, params: Optional[dict] = None,
                  app: Optional[str] = None) -> None:
@@ -17,6 +17,6 @@ class SSRSweeper(BasicSweeper):
         self.app = app
 
     def sweep(self, arguments: List[str]) -> Any:
-        from ssr.sweeper import sweep
+        from ssr.harness.sweeper import sweep
 
         return sweep(self, arguments)

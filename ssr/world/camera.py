@@ -1,7 +1,7 @@
 """Top-down orthographic colour and height maps of the workspace (TinyRenderer, CPU).
 
 The projection covers exactly the 0.448 m workspace, so image pixel centres coincide with the
-heightmap pixel centres of :mod:`ssr.world.geometry` (checked by tests/test_world.py).
+heightmap pixel centres of :mod:`ssr.core.geometry` (checked by tests/test_world.py).
 
 TinyRenderer trap (shared/reference/ecosystem.md §A): it reads near/far out of the projection
 matrix as if it were a perspective one (near = P[14]/(P[10]-1), far = P[14]/(P[10]+1)), and
@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pybullet as pb
 
-from ssr.world.geometry import SIDE_M
+from ssr.core.geometry import SIDE_M
 
 EYE_Z = 1.0
 NEAR, FAR = 0.01, 1.5

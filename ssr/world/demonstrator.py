@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ssr.types import Action, Observation
-from ssr.world.geometry import face_yaw, in_workspace, nearest_rotation, rotation_angle, world_to_pixel
+from ssr.core.types import Action, Observation
+from ssr.core.geometry import face_yaw, in_workspace, nearest_rotation, rotation_angle, world_to_pixel
 from ssr.world.scene import FINGER_HALF, MAX_OPENING
 
 GAP_M = 0.07            # centre-to-centre spacing of row neighbours (2 cm between faces: room for

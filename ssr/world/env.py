@@ -31,12 +31,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ssr.config import EnvCfg, Profile, check_task
-from ssr.types import Action, Observation
+from ssr.core.config import EnvCfg, Profile, check_task
+from ssr.core.types import Action, Observation
 from ssr.world import tasks
 from ssr.world.camera import HeightmapCamera
 from ssr.world.change import change_detected
-from ssr.world.geometry import in_workspace
+from ssr.core.geometry import in_workspace
 from ssr.world.primitives import PLACE_CLEARANCE, Gripper, action_pose
 from ssr.world.scene import BLOCK_COLORS, BlockSpec, Scene
 from ssr.world.shift import Perturbation

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ssr.world.geometry import pixel_to_world, resolution, rotation_angle, world_to_pixel
+from ssr.core.geometry import pixel_to_world, resolution, rotation_angle, world_to_pixel
 from ssr.world.scene import FINGER_TIP, HOME, MAX_OPENING, Scene
 
 DESCEND_SPEED = 0.5     # m/s

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ssr.config import EnvCfg
+from ssr.core.config import EnvCfg
 
 N_BLOCKS = 4
 

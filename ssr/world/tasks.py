@@ -17,8 +17,8 @@ from typing import Optional
 import numpy as np
 from omegaconf import OmegaConf
 
-from ssr.config import CONF_DIR, TASKS, check_task
-from ssr.world.geometry import PRIMITIVES
+from ssr.core.config import CONF_DIR, TASKS, check_task
+from ssr.core.geometry import PRIMITIVES
 
 # --- geometry of the blocks -------------------------------------------------------------------
 BLOCK_SIZE_M = 0.05                 # cube side; matches WorldCfg.block_size_m
@@ -218,7 +218,7 @@ def _clip(value: int) -> int:
 def progress(task: str, poses: np.ndarray) -> int:
     """Task progress 1..4 from block poses.
 
-    task: one of ``ssr.config.TASKS``. poses: (n_blocks, 7) [x, y, z, qx, qy, qz, qw] in metres.
+    task: one of ``ssr.core.config.TASKS``. poses: (n_blocks, 7) [x, y, z, qx, qy, qz, qw] in metres.
     stack: stack height; row: largest row; unstack: 5 - stack height (full 4-stack 1, all
     blocks on the table 4); vertical_square: ``vertical_square_score``. Raises ValueError on an
     unknown task or non-finite / misshapen poses.

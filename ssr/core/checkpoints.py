@@ -1,0 +1,78 @@
+"""Small trained models with a JSON sidecar: save, verify (sha256) and load.
+
+A checkpoint ``X.pt`` holds a dict of tensors (and plain Python values) loadable with
+``torch.load(weights_only=True)``; ``X.json`` beside it records how it was made."""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+from ssr.core.provenance import REPO, git_commit, sha256_file
+
+__all__ = ["REPO", "CheckpointError", "git_commit", "load_checkpoint", "read_sidecar", "save_checkpoint", "sha256_file"]
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, corrupt, or does not match its sidecar."""
+
+
+def sidecar_path(path: str | os.PathLike) -> Path:
+    return Path(path).with_suffix(".json")
+
+
+def save_checkpoint(path: str | os.PathLike, payload: dict, sidecar: dict) -> dict:
+    """Write ``payload`` atomically to ``path`` and ``sidecar`` (+ sha256, commit, time) beside it.
+
+    Returns the sidecar as written."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    import torch  # late: ssr.core imports neither torch nor pybullet
+
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+    meta = dict(sidecar)
+    meta["sha256"] = sha256_file(path)
+    meta.setdefault("commit", git_commit())
+    meta["saved_at"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    meta["size_bytes"] = path.stat().st_size
+    stmp = sidecar_path(path).with_suffix(".json.tmp")
+    stmp.write_text(json.dumps(meta, indent=2, sort_keys=True, default=str) + "\n")
+    os.replace(stmp, sidecar_path(path))
+    return meta
+
+
+def read_sidecar(path: str | os.PathLike) -> dict:
+    side = sidecar_path(path)
+    if not side.exists():
+        raise CheckpointError(f"checkpoint sidecar {side} is missing; re-create the checkpoint with its training command")
+    try:
+        return json.loads(side.read_text())
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"checkpoint sidecar {side} is not valid JSON ({e})") from e
+
+
+def load_checkpoint(path: str | os.PathLike, make_cmd: str | None = None, verify: bool = True) -> tuple[dict, dict]:
+    """Load ``(payload, sidecar)``; refuse a missing file or one whose sha256 differs from the sidecar.
+
+    make_cmd: the command that creates this checkpoint, quoted in the error when it is missing."""
+    path = Path(path)
+    if not path.exists():
+        hint = f" Create it with: {make_cmd}" if make_cmd else ""
+        raise CheckpointError(f"checkpoint {path} not found.{hint}")
+    meta = read_sidecar(path)
+    if verify:
+        actual = sha256_file(path)
+        if meta.get("sha256") != actual:
+            raise CheckpointError(
+                f"checkpoint {path} has sha256 {actual[:12]}... but its sidecar says {str(meta.get('sha256'))[:12]}...; "
+                "the file is corrupt or was replaced. Restore it from git or re-train it.")
+    try:
+        import torch
+
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises several types for corrupt zip/pickle data
+        raise CheckpointError(f"checkpoint {path} could not be loaded ({type(e).__name__}: {e})") from e
+    return payload, meta

@@ -1,0 +1,90 @@
+"""Trial fingerprints: one sha256 over everything that decides a trial (DESIGN.md "Records").
+
+The *inputs* of a trial are a JSON-able dict:
+
+- ``method``: ``{"name", "options"}`` as resolved by the sweep;
+- ``policy_seed``: the training seed of every learned checkpoint the method uses;
+- ``profile`` and ``env``: the resolved dataclasses (``dataclasses.asdict``);
+- ``fold``, ``trial`` and ``trial_seed`` (the seeded initial scene);
+- ``checkpoints`` and ``demos``: {name: sha256} of the files the policy loaded.
+
+Left out, because they cannot change what happens in a trial: :data:`NOT_DECIDING` (how many
+trials a profile runs by default, checkpoint-save intervals, training thread counts, and SSR's
+on-disk ASE cache directory), and everything outside the dict (torch threads, progress bars,
+``out=``, ``trials=``, ``first_trial=``, launchers, the git commit; the record's ``provenance``
+keeps the commit and the thread count). The trial's result itself is determined by the inputs
+and the code.
+
+``fingerprint(inputs)`` is the sha256 of the canonical JSON (sorted keys, no spaces). A record
+stores the inputs in its ``fingerprint`` metadata and the hash in its summary row, so a resume
+can name the keys that differ (:func:`diff`).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Any, Mapping
+
+FORMAT = 1
+NOT_DECIDING = ("profile.eval.trials", "profile.spotq.checkpoint_every_s", "profile.spotq.threads",
+                "profile.transporter.checkpoint_every_s", "profile.transporter.threads",
+                "method.options.cache_dir")
+
+
+def _drop(tree: dict, dotted: str) -> None:
+    *parents, leaf = dotted.split(".")
+    node = tree
+    for key in parents:
+        node = node.get(key)
+        if not isinstance(node, dict):
+            return
+    node.pop(leaf, None)
+
+
+def trial_inputs(*, method: str, options: Mapping[str, Any], policy_seed: int, profile: Mapping[str, Any],
+                 env: Mapping[str, Any], fold: str, trial: int, trial_seed: int,
+                 checkpoints: Mapping[str, str], demos: Mapping[str, str]) -> dict:
+    """The fingerprint inputs of one trial (module docstring), with :data:`NOT_DECIDING` removed."""
+    from ssr.records import to_jsonable
+
+    tree = to_jsonable({"format": FORMAT, "method": {"name": method, "options": dict(options)},
+                        "policy_seed": int(policy_seed), "profile": dict(profile), "env": dict(env),
+                        "fold": fold, "trial": int(trial), "trial_seed": int(trial_seed),
+                        "checkpoints": dict(checkpoints), "demos": dict(demos)})
+    for dotted in NOT_DECIDING:
+        _drop(tree, dotted)
+    return tree
+
+
+def fingerprint(inputs: Mapping[str, Any]) -> str:
+    """sha256 (hex) of the canonical JSON of ``inputs``."""
+    text = json.dumps(inputs, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{"a": {"b": 1}} -> {"a.b": 1}; lists stay values."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping) and value:
+            out.update(flatten(value, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+def _short(value: Any) -> str:
+    text = json.dumps(value) if not isinstance(value, str) else value
+    return text[:12] + "..." if isinstance(value, str) and len(value) == 64 else text  # sha256s
+
+
+def diff(old: Mapping[str, Any] | None, new: Mapping[str, Any], limit: int = 4) -> str:
+    """The keys that differ between two input dicts, e.g. ``profile.world.friction 0.5 -> 0.7``."""
+    if not old:
+        return "the record has no fingerprint (written before fingerprints existed)"
+    a, b = flatten(old), flatten(new)
+    keys = sorted(k for k in set(a) | set(b) if a.get(k, "<none>") != b.get(k, "<none>"))
+    shown = [f"{k} {_short(a.get(k, '<none>'))} -> {_short(b.get(k, '<none>'))}" for k in keys[:limit]]
+    more = f" and {len(keys) - limit} more" if len(keys) > limit else ""
+    return ", ".join(shown) + more if keys else "same inputs, different hash (fingerprint format changed)"

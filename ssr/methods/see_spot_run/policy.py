@@ -1,0 +1,330 @@
+"""The test-time See-SPOT-Run policy (paper Alg. 1): embed, correspond, select the best
+policy-demo pair (PDP) and act.
+
+Per step, with M embedding functions and the N demos that have a step for the current
+(progress, primitive):
+1. Embed: each E_m on the live frame once (M embeds; Alg. 1 line 6 is loop-invariant in n), and
+   on each demo frame once per (policy, demo, progress, primitive), cached in memory and,
+   with ``cache_dir``, on disk. ``literal=True`` is Alg. 1 as written: the live frame embedded
+   once per PDP and the demo ASEs recomputed on every call (for benchmarking; same result).
+2. Correspond: :func:`ssr.methods.see_spot_run.correspond.f_corr_maps` over all PDPs (L2CD or CCD); the demo maps
+   keep their row norms for the trial (:class:`ssr.methods.see_spot_run.correspond.ASEMap`).
+3. Select: the PDP with the smallest delta (ties: first pair, policy then demo order, or with
+   ``tie_break="l2cd"`` the tied pair with the smallest L2CD) and act on its live match. The
+   decision record counts the pairs tied at the minimum (``n_tied``).
+
+Masks: like the original code (``reference/good_robot.md`` §6), the test task's SPOT-Q action
+masks restrict both the live match and the demo re-match; Alg. 1/2 do not mention them.
+``masks=False`` is the ablation that lets every action take part.
+
+Progress is clipped to 1..3: demos hold steps for progress 1..3 only, because progress 4
+means the task is complete and the trial ends before another action is asked for.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+import warnings
+from pathlib import Path
+from typing import Callable, Protocol, Sequence
+
+import numpy as np
+import torch
+
+from ssr.methods.see_spot_run.correspond import (CCD_QUANTUM_M, CCD_REFERENCES, MODES, TIE_BREAKS, ASEMap, f_corr_maps,
+                             select_pair_ties)
+from ssr.core.types import Action, Observation
+from ssr.records.demos import DemoError
+from ssr.core.geometry import action_xy, pixel_to_world, unflat_index
+
+MaskFn = Callable[[np.ndarray, str, "float | None", int], np.ndarray]
+
+
+class Embedder(Protocol):
+    """An embedding function E_m: a SPOT-Q network without its final linear layer."""
+
+    name: str
+    sha256: str
+
+    def embed(self, color: np.ndarray, depth: np.ndarray, primitive: str) -> torch.Tensor:
+        """color (px, px, 3) uint8, depth (px, px, 3) float32 m -> ASEs (R, px, px, D)."""
+
+
+class DemoStepLike(Protocol):
+    color: np.ndarray       # (px, px, 3) uint8
+    depth: np.ndarray       # (px, px, 3) float32, metres
+    action: Action
+    progress_before: int
+
+
+class DemoLike(Protocol):
+    task: str
+    seed: int
+    steps: list
+
+    def step_at(self, progress: int, primitive: str) -> DemoStepLike:
+        """Raise ssr.records.demos.DemoError (a ValueError) when the demo lacks that step."""
+
+
+def _frame_hash(step: DemoStepLike) -> str:
+    """12 hex digits identifying a demo frame and action, so a stale disk cache never matches."""
+    h = hashlib.sha1()
+    h.update(np.ascontiguousarray(step.color).tobytes())
+    h.update(np.ascontiguousarray(step.depth, dtype=np.float32).tobytes())
+    a = step.action
+    h.update(f"{a.primitive},{a.rot},{a.row},{a.col}".encode())
+    return h.hexdigest()[:12]
+
+
+class SSRPolicy:
+    """SSR-CCD / SSR-L2CD over M embedders and N demos of the test task.
+
+    embedders: the M embedding functions (leave-one-out: the test task's own policy excluded).
+    demos: the N demos of the test task. mode: "ccd" or "l2cd". place_dilation_m: the task's
+    place-mask dilation (None = no place mask), passed to the mask function. n_rotations, px:
+    the action grid (A = n_rotations * px * px). mask_fn: ``(height (px, px) float32 m,
+    primitive, place_dilation_m, px) -> (px, px) bool``; default ``ssr.methods.spotq.masks.action_mask``.
+    masks: apply the masks to live and demo maps (the original's behaviour); False = ablation.
+    tie_break: "first" (the original's argmin order) or "l2cd" (exact CCD ties broken by L2CD).
+    exact: build the full float64 distance maps (``ssr.methods.see_spot_run.correspond``'s reference; the same decisions,
+    slower: for benchmarking).
+    """
+
+    def __init__(self, embedders: Sequence[Embedder], demos: Sequence[DemoLike], mode: str,
+                 place_dilation_m: float | None, n_rotations: int, px: int, *, literal: bool = False,
+                 cache_dir: str | os.PathLike | None = None, ccd_reference: str = "demo_action",
+                 smooth_sigma_px: float = 0.0, mask_fn: MaskFn | None = None, masks: bool = True,
+                 tie_break: str = "first", exact: bool = False):
+        if not embedders:
+            raise ValueError("SSRPolicy needs at least one embedder")
+        if not demos:
+            raise ValueError("SSRPolicy needs at least one demo")
+        if mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r}; valid: {', '.join(MODES)}")
+        if ccd_reference not in CCD_REFERENCES:
+            raise ValueError(f"unknown ccd_reference {ccd_reference!r}; valid: {', '.join(CCD_REFERENCES)}")
+        if tie_break not in TIE_BREAKS:
+            raise ValueError(f"unknown tie_break {tie_break!r}; valid: {', '.join(TIE_BREAKS)}")
+        if not isinstance(masks, bool):
+            raise TypeError(f"masks must be true or false, got {masks!r}")
+        if n_rotations < 1 or px < 1:
+            raise ValueError(f"n_rotations={n_rotations} and px={px} must be >= 1")
+        for e in embedders:
+            for attr in ("name", "sha256", "embed"):
+                if not hasattr(e, attr):
+                    raise TypeError(f"embedder {e!r} lacks {attr!r} (see ssr.methods.see_spot_run.policy.Embedder)")
+            if cache_dir is not None and not (isinstance(e.sha256, str) and e.sha256):
+                raise ValueError(f"embedder {e.name!r} needs a non-empty sha256 to use cache_dir")
+        if mask_fn is None:
+            from ssr.methods.spotq.masks import action_mask as mask_fn
+        self.embedders = list(embedders)
+        self.demos = list(demos)
+        self.mode = mode
+        self.place_dilation_m = place_dilation_m
+        self.R, self.px = int(n_rotations), int(px)
+        self.A = self.R * self.px * self.px
+        self.literal = bool(literal)
+        self.cache_dir = None if cache_dir is None else Path(cache_dir)
+        self.ccd_reference = ccd_reference
+        self.smooth_sigma_px = float(smooth_sigma_px)
+        self.mask_fn = mask_fn
+        self.masks = masks
+        self.tie_break = tie_break
+        self.exact = bool(exact)
+        self.xy = action_xy(self.R, self.px)          # (A, 2) metres
+        self._ase_cache: dict[tuple[int, int, int, str], ASEMap] = {}   # (m, n, p, prim) -> (A, D) map
+        self._mask_cache: dict[tuple[int, int, str], np.ndarray] = {}         # (n, p, prim) -> (A,)
+        self.reset({})
+
+    @property
+    def method(self) -> str:
+        return f"ssr_{self.mode}"
+
+    def reset(self, trial_info: dict) -> None:
+        """Start a trial: clears per-trial state, keeps the demo ASE cache."""
+        self.trial_info = dict(trial_info)
+        self.step_count = 0
+
+    # ------------------------------------------------------------------------- helpers
+    def _mask(self, height: np.ndarray, primitive: str, where: str) -> np.ndarray | None:
+        """(px, px) height -> (A,) bool mask broadcast over rotations; None if it masks everything
+        or masks are off."""
+        if not self.masks:
+            return None
+        mk = np.asarray(self.mask_fn(np.asarray(height, dtype=np.float32), primitive, self.place_dilation_m, self.px))
+        if mk.shape != (self.px, self.px) or mk.dtype != np.bool_:
+            raise ValueError(f"mask_fn returned {mk.dtype} {mk.shape} for the {where} frame; "
+                             f"expected bool ({self.px}, {self.px})")
+        if not mk.any():
+            return None
+        return np.broadcast_to(mk[None], (self.R, self.px, self.px)).reshape(-1)
+
+    def _embed(self, m: int, color: np.ndarray, depth: np.ndarray, primitive: str) -> torch.Tensor:
+        """Run embedder m -> (A, D) ASEs, flat order (rot, row, col)."""
+        e = self.embedders[m]
+        with torch.no_grad():
+            H = e.embed(color, depth, primitive)
+        if not isinstance(H, torch.Tensor):
+            raise TypeError(f"embedder {e.name!r} returned {type(H).__name__}, expected a torch.Tensor")
+        if H.ndim != 4 or tuple(H.shape[:3]) != (self.R, self.px, self.px):
+            raise ValueError(f"embedder {e.name!r} returned shape {tuple(H.shape)}; expected "
+                             f"(R, px, px, D) with R={self.R}, px={self.px}")
+        return H.detach().reshape(self.A, -1)
+
+    def _cache_path(self, m: int, demo: DemoLike, step: DemoStepLike, p: int, primitive: str) -> Path:
+        idx = next((i for i, s in enumerate(getattr(demo, "steps", [])) if s is step), None)
+        where = f"step{idx}" if idx is not None else f"p{p}"
+        name = f"{demo.task}_seed{demo.seed}_{where}_{primitive}_R{self.R}_px{self.px}_{_frame_hash(step)}.pt"
+        return self.cache_dir / self.embedders[m].sha256 / name
+
+    def _demo_ase(self, m: int, n: int, step: DemoStepLike, p: int, primitive: str, stats: dict) -> ASEMap:
+        """Demo ASE map (A, D) of embedder m on demo n's frame, from memory, disk or a fresh embed."""
+        key = (m, n, p, primitive)
+        if not self.literal and key in self._ase_cache:
+            stats["cache_hits"] += 1
+            return self._ase_cache[key]
+        path = None
+        if not self.literal and self.cache_dir is not None:
+            path = self._cache_path(m, self.demos[n], step, p, primitive)
+            if path.exists():
+                try:
+                    H = torch.load(path, weights_only=True)["ase"]
+                    if tuple(H.shape[:1]) == (self.A,) and H.ndim == 2:
+                        stats["cache_hits"] += 1
+                        stats["disk_hits"] += 1
+                        self._ase_cache[key] = H = ASEMap(H)
+                        return H
+                    warnings.warn(f"ignoring {path}: shape {tuple(H.shape)}, expected ({self.A}, D)")
+                except Exception as err:  # any unreadable cache file is recomputed, never fatal
+                    warnings.warn(f"ignoring unreadable demo ASE cache {path}: {err}")
+        H = self._embed(m, step.color, step.depth, primitive)
+        stats["demo_embeds"] += 1
+        if self.literal:
+            return ASEMap(H)
+        H = H.clone()   # never alias a buffer the embedder may reuse
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(f".tmp{os.getpid()}")
+            torch.save({"ase": H.cpu().contiguous(), "embedder": self.embedders[m].name}, tmp)
+            os.replace(tmp, path)
+        self._ase_cache[key] = H = ASEMap(H)
+        return H
+
+    def _demo_mask(self, n: int, step: DemoStepLike, p: int, primitive: str) -> np.ndarray | None:
+        key = (n, p, primitive)
+        if self.literal or key not in self._mask_cache:
+            mk = self._mask(step.depth[..., 0], primitive, f"demo {n}")
+            if self.literal:
+                return mk
+            self._mask_cache[key] = mk
+        return self._mask_cache[key]
+
+    def _coord(self, i: int | None) -> dict | None:
+        if i is None or i < 0:
+            return None
+        rot, row, col = unflat_index(i, self.px)
+        x, y = pixel_to_world(row, col, self.px)
+        return {"rot": rot, "row": row, "col": col, "x": float(x), "y": float(y)}
+
+    def _demo_action(self, n: int, step: DemoStepLike, primitive: str) -> int:
+        a = step.action
+        if a.primitive != primitive:
+            raise ValueError(f"demo {n} (seed {self.demos[n].seed}) returned a {a.primitive} step "
+                             f"when asked for {primitive}")
+        return a.validate(self.R, self.px).flat(self.px)
+
+    # ------------------------------------------------------------------------- Alg. 1
+    def act(self, obs: Observation) -> tuple[Action, dict]:
+        """One SSR step -> (action, decision record). Raises DemoError if no demo has this step."""
+        primitive = obs.primitive
+        p = int(min(max(int(obs.progress), 1), 3))
+        steps, skipped = [], []
+        for n, demo in enumerate(self.demos):
+            try:
+                steps.append((n, demo.step_at(p, primitive)))
+            except ValueError as err:
+                skipped.append({"demo_index": n, "seed": int(demo.seed), "reason": str(err)})
+        if not steps:
+            tasks = sorted({str(d.task) for d in self.demos})
+            raise DemoError(
+                f"no demo of task {'/'.join(tasks)} has a {primitive} step at progress {p} "
+                f"(observed {obs.progress}): " + "; ".join(f"seed {s['seed']}: {s['reason']}" for s in skipped))
+        a_d = np.array([self._demo_action(n, s, primitive) for n, s in steps], dtype=np.int64)
+        notes = []
+        valid_l = self._mask(obs.height, primitive, "live")
+        if valid_l is None and self.masks:
+            notes.append("live mask empty: all actions allowed")
+        valid_d = []
+        for n, s in steps:
+            mk = self._demo_mask(n, s, p, primitive)
+            if mk is None:
+                if self.masks:
+                    notes.append(f"demo {n} mask empty: all actions allowed")
+                mk = np.ones(self.A, dtype=bool)
+            valid_d.append(mk)
+        valid_d = np.stack(valid_d)                                   # (N, A)
+
+        stats = {"cache_hits": 0, "disk_hits": 0, "demo_embeds": 0}
+        t0 = time.perf_counter()
+        # Alg. 1 as written embeds the live frame inside the PDP loop (line 6): N times per policy.
+        n_live = len(steps) if self.literal else 1
+        H_l = [ASEMap([self._embed(m, obs.color, obs.depth, primitive) for _ in range(n_live)][-1])
+               for m in range(len(self.embedders))]                    # M maps (A, D_m)
+        t1 = time.perf_counter()
+        H_d = [[self._demo_ase(m, n, s, p, primitive, stats) for n, s in steps]
+               for m in range(len(self.embedders))]                    # M x N maps (A, D_m)
+        t2 = time.perf_counter()
+        corr = f_corr_maps(H_d, a_d, H_l, self.xy, self.mode, valid_d, valid_l, ccd_reference=self.ccd_reference,
+                           smooth_sigma_px=self.smooth_sigma_px, grid=(self.R, self.px, self.px), exact=self.exact)
+        res = {k: getattr(corr, k) for k in ("a_l", "a_rematch", "l2cd", "ccd", "delta")}
+        m_best, n_best, n_tied = select_pair_ties(res["delta"], self.tie_break, res["l2cd"],
+                                                  CCD_QUANTUM_M if self.mode == "ccd" else None)
+        t3 = time.perf_counter()
+
+        a_l = int(res["a_l"][m_best, n_best])
+        action = Action(primitive, *unflat_index(a_l, self.px)).validate(self.R, self.px)
+        decision = self._record(obs, p, primitive, steps, skipped, a_d, res, (m_best, n_best, n_tied), notes, stats,
+                                {"embed_live_s": t1 - t0, "embed_demo_s": t2 - t1, "match_s": t3 - t2})
+        self.step_count += 1
+        return action, decision
+
+    def _record(self, obs, p, primitive, steps, skipped, a_d, res, best, notes, stats, timings) -> dict:
+        M, N = res["delta"].shape
+        m_best, n_best, n_tied = best
+        pairs = []
+
+        def px_of(i) -> list[int]:
+            return list(unflat_index(int(i), self.px)[1:])
+
+        for m in range(M):
+            for j, (n, s) in enumerate(steps):
+                ar = int(res["a_rematch"][m, j])
+                pairs.append({
+                    "policy": self.embedders[m].name, "demo": j, "demo_seed": int(self.demos[n].seed),
+                    "demo_color": s.color, "a_d_px": px_of(a_d[j]), "a_l_px": px_of(res["a_l"][m, j]),
+                    "a_rematch_px": px_of(ar) if ar >= 0 else None,
+                    "l2cd": float(res["l2cd"][m, j]),
+                    "ccd": None if self.mode == "l2cd" else float(res["ccd"][m, j]),
+                    "delta": float(res["delta"][m, j]),
+                })
+        return {
+            "method": self.method, "primitive": primitive, "progress": p,
+            "progress_observed": int(obs.progress), "step": self.step_count,
+            "policies": [e.name for e in self.embedders],
+            "policy_sha256": [str(e.sha256) for e in self.embedders],
+            "demos": [int(self.demos[n].seed) for n, _ in steps],
+            "skipped_demos": skipped,
+            "C": res["delta"], "A": res["a_l"], "l2cd": res["l2cd"], "ccd": res["ccd"],
+            "chosen": m_best * N + n_best, "chosen_pair": [m_best, n_best], "n_tied": n_tied,
+            "a_d": self._coord(int(a_d[n_best])),
+            "a_l": self._coord(int(res["a_l"][m_best, n_best])),
+            "a_rematch": self._coord(int(res["a_rematch"][m_best, n_best])),
+            "options": {"mode": self.mode, "ccd_reference": self.ccd_reference,
+                        "smooth_sigma_px": self.smooth_sigma_px, "literal": self.literal,
+                        "place_dilation_m": self.place_dilation_m, "masks": self.masks,
+                        "tie_break": self.tie_break},
+            "notes": notes, "timings": timings,
+            "cache_hits": stats["cache_hits"], "cache_disk_hits": stats["disk_hits"],
+            "demo_embeds": stats["demo_embeds"], "pairs": pairs,
+        }

@@ -1,10 +1,11 @@
 """Figure 6 (Table 4 as grouped bars) and performance profiles, as PNGs (matplotlib, Agg).
 
-Figure 6: one panel per (profile, env); four metric groups (Trials, Efficiency, Progress,
-Recoveries) with one bar per method, each method in the same colour in every panel. Error bars:
-the success interval (Wilson, or the seed bootstrap), the action-efficiency and recovery
-bootstrap intervals, and +-1 SE for progress; they are clamped so that no bound crosses its bar
-(a NaN bound draws no bar end). Dots: the per-seed values when a method has several policy
+Figure 6: one panel per (profile, env); one group per registered metric
+(``analysis.metrics.METRICS``: Trials, Efficiency, Progress, Recoveries) with one bar per
+method, each method in the same colour in every panel. Error bars: each metric's interval (the
+success interval: Wilson, or the seed bootstrap; the action-efficiency and recovery intervals),
+or +-1 SE for a metric shown with one (progress); they are clamped so that no bound crosses its
+bar (a NaN bound draws no bar end). Dots: the per-seed values when a method has several policy
 seeds. Black diamonds: the paper's Table 4 value on the sim panel; hollow diamonds: the paper's
 Table 5 (real robot) averages on SSR-CCD's bar in a shifted or real panel.
 
@@ -25,9 +26,6 @@ import pandas as pd  # noqa: E402
 
 from analysis import metrics, paper  # noqa: E402
 
-METRICS = (("Trials", "success_rate", "success"), ("Efficiency", "action_efficiency",
-                                                   "action_efficiency"),
-           ("Progress", "progress", None), ("Recoveries", "recovery", "recovery"))
 _PALETTE = plt.get_cmap("tab10").colors
 
 
@@ -52,12 +50,15 @@ def error_lengths(value: float, low: float, high: float) -> tuple[float, float]:
     return max(0.0, value - low), max(0.0, high - value)
 
 
-def _bounds(row: pd.Series, key: str, stem: str | None) -> tuple[float, float]:
-    v = _num(row.get(key))
-    if stem is None:  # progress: +- SE
-        se = _num(row.get("progress_se"))
-        return v - se, v + se
-    return _num(row.get(f"{stem}_ci_low")), _num(row.get(f"{stem}_ci_high"))
+def _bounds(row: pd.Series, metric: metrics.Metric) -> tuple[float, float]:
+    """The error bar's (low, high): the metric's interval, else value +- SE, else NaN."""
+    if metric.ci_columns:
+        low, high = metric.ci_columns
+        return _num(row.get(low)), _num(row.get(high))
+    if metric.se is None:
+        return math.nan, math.nan
+    v, se = _num(row.get(metric.name)), _num(row.get(metric.se))
+    return v - se, v + se
 
 
 def _panel_title(profile: str, env: str) -> str:
@@ -66,21 +67,23 @@ def _panel_title(profile: str, env: str) -> str:
 
 
 def _draw_panel(ax, rows: pd.DataFrame, colours: dict, env: str) -> None:
-    x = np.arange(len(METRICS))
+    shown = tuple(metrics.METRICS.values())
+    keys = [m.name for m in shown]
+    x = np.arange(len(shown))
     width = 0.8 / max(1, len(rows))
     drew_paper = drew_t5 = drew_seeds = False
     for i, (_, row) in enumerate(rows.iterrows()):
         pos = x - 0.4 + width * (i + 0.5)
-        vals = np.array([_num(row.get(k)) for _, k, _ in METRICS])
+        vals = np.array([_num(row.get(k)) for k in keys])
         ax.bar(pos, vals, width, color=colours[row["method"]], label=row["method"])
-        for j, (_, k, stem) in enumerate(METRICS):
-            below, above = error_lengths(vals[j], *_bounds(row, k, stem))
+        for j, m in enumerate(shown):
+            below, above = error_lengths(vals[j], *_bounds(row, m))
             if math.isfinite(below):
                 ax.errorbar([pos[j]], [vals[j]], yerr=[[below], [above]], fmt="none",
                             ecolor="black", capsize=3, lw=1)
         seeds = row.get("seed_values") if isinstance(row.get("seed_values"), dict) else {}
         if len(seeds) > 1:
-            for j, (_, k, _) in enumerate(METRICS):
+            for j, k in enumerate(keys):
                 pts = [_num(v.get(k)) for v in seeds.values()]
                 pts = [p for p in pts if math.isfinite(p)]
                 offs = np.linspace(-0.25, 0.25, len(pts)) * width if len(pts) > 1 else [0.0]
@@ -88,18 +91,18 @@ def _draw_panel(ax, rows: pd.DataFrame, colours: dict, env: str) -> None:
                            edgecolors="black", linewidths=0.7, zorder=4,
                            label=None if drew_seeds else "per-seed value")
                 drew_seeds = True
-        ref = np.array([_num(row.get(f"paper_{k}")) for _, k, _ in METRICS])
+        ref = np.array([_num(row.get(f"paper_{k}")) for k in keys])
         if np.isfinite(ref).any():
             ax.scatter(pos, ref, marker="D", color="black", s=14, zorder=5,
                        label=None if drew_paper else "paper (Table 4)")
             drew_paper = True
         if env != "sim" and row["method"] == "ssr_ccd":
             t5 = paper.table5_values("average")
-            ref5 = np.array([_num(t5.get(k)) for _, k, _ in METRICS])
+            ref5 = np.array([_num(t5.get(k)) for k in keys])
             ax.scatter(pos, ref5, marker="D", facecolors="none", edgecolors="black", s=24,
                        zorder=5, label=None if drew_t5 else "paper (Table 5, real robot)")
             drew_t5 = True
-    ax.set_xticks(x, [name for name, _, _ in METRICS])
+    ax.set_xticks(x, [m.short or m.label for m in shown])
     ax.set_ylim(0, 1.05)
     ax.set_xlabel("metric (average over tasks)")
     ax.set_ylabel("fraction (0 to 1)")

@@ -1,15 +1,15 @@
-"""The one implementation of every evaluation metric (paper Sec. C.2, DESIGN.md "Contracts").
+"""The one implementation of every evaluation metric (paper Sec. C.2; docs/architecture.md).
 
 Pure functions of arrays (numpy/scipy only; nothing here reads files or knows about pandas
-frames): ``analysis/io.py`` validates rows with them and ``analysis/summary.py`` applies them per
-table cell. All rates are fractions in [0, 1]. Conventions chosen here:
+frames): ``analysis/loading.py`` validates rows with them and ``analysis/summary.py`` applies
+them per table cell. All rates are fractions in [0, 1]. Conventions chosen here:
 
 - progress SE with one trial is NaN (the sample standard deviation is undefined), not 0.
 - recovery is None for unstack (no notion of recovery) and when no trial reversed.
 - sample efficiency with 0 annotated actions is NaN (undefined), not inf.
 - Wilson bounds are clamped to [0, p] and [p, 1], so an interval never excludes its estimate
   (at 0 or n of n successes rounding would put a bound a hair outside).
-- A trial's progress score (:func:`scored_max_progress`, applied by ``analysis.io`` when it
+- A trial's progress score (:func:`scored_max_progress`, applied by ``analysis.loading`` when it
   validates rows; records keep the raw maximum) follows the original's test statistics by
   default ("original": the maximum progress after the trial's actions, an unstack trial of one
   action scores 1, a failed unstack trial that read 4 scores its second-to-last reading); the
@@ -18,6 +18,13 @@ table cell. All rates are fractions in [0, 1]. Conventions chosen here:
 - Every rate metric is a ratio of per-trial sums (:func:`metric_terms`): success and progress
   are means, action efficiency is sum(ideal) / sum(max(n_actions, ideal)), recovery is the mean
   success of the trials that reversed.
+
+Metrics as objects (:class:`Metric`, registered in :data:`METRICS` in the tables' column order):
+a metric is its name and label, its per-trial terms, its interval estimator (which takes the
+metric as a callable, as rliable's estimators take the aggregate) and how a table cell shows it.
+Summaries, tables, the CSV/JSON and Figure 6 read every metric from the registry, so a new metric
+is one ``register(Metric(...))``. Here: success (Wilson with one seed), action efficiency
+(bootstrap), progress (+- SE with one seed) and recovery (Wilson in a cell with one seed).
 
 Intervals over training runs (:func:`seed_bootstrap`): the data are strata (tasks) of policy
 seeds of trials, and trial i of a task is the same scene for every seed (seeds and scenes are
@@ -43,7 +50,8 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import Optional, Sequence, Union
+from dataclasses import dataclass
+from typing import Callable, Mapping, Optional, Sequence, Union
 
 import numpy as np
 from scipy.stats import binomtest, bootstrap
@@ -110,7 +118,12 @@ def progress_mean_se(max_progress: Sequence[int]) -> tuple[float, float]:
         raise ValueError(f"progress needs a non-empty 1-D max_progress; got shape {p.shape}")
     if ((p < 0) | (p > MAX_PROGRESS)).any():
         raise ValueError(f"max_progress must lie in 0..{MAX_PROGRESS}; got {p.min()}..{p.max()}")
-    f = p / MAX_PROGRESS
+    return mean_se(p / MAX_PROGRESS)
+
+
+def mean_se(values: Sequence[float]) -> tuple[float, float]:
+    """(mean, SE) of (n,) values, n >= 1; SE = std(ddof=1) / sqrt(n), NaN for a single value."""
+    f = np.asarray(values, dtype=float)
     se = float(f.std(ddof=1) / math.sqrt(f.size)) if f.size > 1 else math.nan
     return float(f.mean()), se
 
@@ -267,7 +280,6 @@ def holm(pvalues: Sequence[float]) -> np.ndarray:
 
 
 # --- rate metrics as ratios of per-trial sums ------------------------------------------------
-RATE_METRICS = ("success_rate", "action_efficiency", "progress", "recovery")
 Terms = tuple[np.ndarray, np.ndarray]  # per-trial (numerator, denominator), both (n,), den > 0
 
 
@@ -279,30 +291,20 @@ def ratio(num: np.ndarray, den: np.ndarray) -> float:
 def metric_cells(metric: str, task: str, success: Sequence[bool], n_actions: Sequence[int],
                  ideal: Sequence[int], max_progress: Sequence[int],
                  had_reversal: Sequence[bool]) -> Optional[Terms]:
-    """Per-trial (num, den) of ``metric``, one entry per given trial, (n,) each.
+    """Per-trial (num, den) of the registered metric named ``metric`` (:data:`METRICS`), one
+    entry per given trial, (n,) each.
 
     success_rate: (success, 1); action_efficiency: :func:`efficiency_terms`; progress:
     (max_progress / 4, 1); recovery: (success, 1) on the trials that reversed and (0, 0) on the
     others (they do not count), None when :func:`recovery` is None. Keeping every trial keeps
-    the arrays of several seeds aligned by scene (the crossed bootstrap needs that).
+    the arrays of several seeds aligned by scene (the crossed bootstrap needs that). A metric
+    that reads other columns is called with them directly (:class:`Metric`).
     """
-    s = _bool_array(success, "success")
-    if s.size == 0:
+    if _bool_array(success, "success").size == 0:
         raise ValueError("metric_cells needs at least one trial")
-    ones = np.ones(s.size)
-    if metric == "success_rate":
-        return s.astype(float), ones
-    if metric == "action_efficiency":
-        return efficiency_terms(n_actions, ideal)
-    if metric == "progress":
-        progress_mean_se(max_progress)  # validates the range
-        return np.asarray(max_progress, dtype=float) / MAX_PROGRESS, ones
-    if metric == "recovery":
-        r = _bool_array(had_reversal, "had_reversal")
-        if recovery(s, r, task) is None:
-            return None
-        return (s & r).astype(float), r.astype(float)
-    raise ValueError(f"unknown metric {metric!r}; expected one of {RATE_METRICS}")
+    trials = dict(success=success, n_actions=n_actions, ideal_actions=ideal,
+                  max_progress=max_progress, had_reversal=had_reversal)
+    return metric_named(metric)(trials, task)
 
 
 def metric_terms(metric: str, task: str, success: Sequence[bool], n_actions: Sequence[int],
@@ -461,3 +463,224 @@ def performance_profile(scores: Sequence[float], taus: Sequence[float]) -> np.nd
         raise ValueError(f"performance_profile needs a non-empty 1-D array of finite scores; "
                          f"got {s!r}")
     return (s[None, :] > np.asarray(taus, dtype=float)[:, None]).mean(axis=1)
+
+
+# --- metrics as objects: one definition each, in one registry --------------------------------
+Trials = Mapping[str, Sequence]  # one seed's trials of one task: column -> (n,) values (rows)
+Cell = Mapping[str, Mapping[int, Trials]]  # task -> policy seed -> its trials ("trial" column too)
+Estimate = tuple[float, float, float, float]  # (value, low, high, standard error); NaN: not given
+NO_ESTIMATE: Estimate = (math.nan, math.nan, math.nan, math.nan)
+
+
+def several_seeds(cell: Cell) -> bool:
+    """A task of the cell has more than one policy seed."""
+    return any(len(seeds) > 1 for seeds in cell.values())
+
+
+def _bootstrap(strata: Strata) -> Estimate:
+    return seed_bootstrap(strata) if strata else NO_ESTIMATE
+
+
+def bootstrap_estimate(metric: "Metric", cell: Cell) -> Estimate:
+    """:func:`seed_bootstrap` of the metric's strata (:meth:`Metric.strata`): the one-level BCa
+    over trials with one seed, the crossed seed x scene bootstrap with several. NaN throughout
+    where the metric is defined for no task."""
+    return _bootstrap(metric.strata(cell))
+
+
+def wilson_estimate(metric: "Metric", cell: Cell) -> Estimate:
+    """A proportion's Wilson interval with one policy seed, else :func:`bootstrap_estimate`.
+
+    The counting trials' num and den must be 0 or 1 (successes among trials). One task: the
+    Wilson interval of the count; several: at n = every counting trial and k = value x n (the
+    value, a mean of per-task rates over equal trial counts, read as a pooled proportion). SE NaN.
+    """
+    return _wilson(metric, cell, averages=True)
+
+
+def cell_wilson_estimate(metric: "Metric", cell: Cell) -> Estimate:
+    """:func:`wilson_estimate` for one task with one seed, else :func:`bootstrap_estimate`: an
+    average over tasks of ratios with very different denominators (recovery: the reversed trials
+    of each task) is not a pooled proportion. In a cell the Wilson interval stays informative
+    where a bootstrap collapses (0 of 7 resamples to [0, 0])."""
+    return _wilson(metric, cell, averages=False)
+
+
+def _wilson(metric: "Metric", cell: Cell, averages: bool) -> Estimate:
+    strata = metric.strata(cell)
+    if not strata or several_seeds(cell) or (len(cell) > 1 and not averages):
+        return _bootstrap(strata)
+    num, den = (np.concatenate(x) for x in zip(*(counting(*seeds[0]) for seeds in strata)))
+    if not (np.isin(num, (0, 1)).all() and np.isin(den, (0, 1)).all()):
+        raise ValueError(f"{metric.name}: a Wilson interval needs num and den of 0 or 1 per trial")
+    value, k, n = seed_estimate(strata), int(num.sum()), int(den.sum())
+    low, high = wilson_interval(k, n) if len(cell) == 1 else wilson_interval(value * n, n)
+    return value, low, high, math.nan
+
+
+def se_estimate(metric: "Metric", cell: Cell) -> Estimate:
+    """A mean of per-trial values (den 1) +- its standard error, without bounds (NaN).
+
+    One policy seed: :func:`mean_se` of one task's trials, sqrt(sum SE_t^2) / T over T tasks;
+    several seeds: :func:`bootstrap_estimate` (the SE of the crossed bootstrap).
+    """
+    strata = metric.strata(cell)
+    if not strata or several_seeds(cell):
+        return _bootstrap(strata)
+    se = []
+    for task, seeds in cell.items():
+        for trials in seeds.values():
+            terms = metric(trials, task)
+            if terms is None:
+                continue
+            num, den = counting(*terms)
+            if not (den == 1).all():
+                raise ValueError(f"{metric.name}: a standard error of per-trial values needs den 1")
+            se.append(mean_se(num)[1])
+    se = np.array(se)
+    return (seed_estimate(strata), math.nan, math.nan,
+            float(se[0]) if se.size == 1 else float(math.sqrt((se ** 2).sum()) / se.size))
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One rate metric: its per-trial terms, its interval, and how the tables show it.
+
+    A cell's value is the mean over its tasks of the mean over their policy seeds of each seed's
+    ratio sum(num) / sum(den) (:func:`seed_estimate` of :meth:`strata`); every estimator returns
+    it with the uncertainty. A cell's rows carry the columns of :attr:`columns`; ``seed_values``
+    and ``seed_sd`` carry the value per seed under ``name``.
+
+    name: the value's column, e.g. "success_rate".
+    label: its column heading in Tables 2, 4 and 5, e.g. "Trials".
+    terms: ``terms(trials, task) -> (num, den)``, (n,) each, of one seed's trials of one task
+        (``trials``: column -> (n,) values, validated rows); den 0 marks a trial that does not
+        count; None where the metric is undefined for those trials (the value is then NaN).
+    interval: ``interval(metric, cell) -> (value, low, high, se)``, the metric passed as a
+        callable (:func:`bootstrap_estimate`, :func:`wilson_estimate`, :func:`se_estimate`).
+    ci: stem of the interval's columns ``<ci>_ci_low`` and ``<ci>_ci_high``; "": the name;
+        None: no interval columns (a metric shown +- its standard error).
+    se: the column of its standard error, or None.
+    counts: (column, count(trials) -> int) pairs over all of a cell's trials, e.g. recovery's
+        reversed and recovered trials.
+    short: its label in Figure 6 ("": label).
+    shown: a table cell, a ``str.format`` template of ``{value}``, ``{interval}`` (" [low,
+        high]" when both are known), ``{se}`` (formatted) and the row's columns (``{trials}``).
+    shown_average: the template for an average over tasks ("": shown).
+    missing: a cell's text when the value is undefined ("": the template, with "n/a").
+    not_for: tasks where the metric has no meaning: their cell reads "–".
+    """
+    name: str
+    label: str
+    terms: Callable[[Trials, str], Optional[Terms]]
+    interval: Callable[["Metric", Cell], Estimate] = bootstrap_estimate
+    ci: Optional[str] = ""
+    se: Optional[str] = None
+    counts: tuple[tuple[str, Callable[[Trials], int]], ...] = ()
+    short: str = ""
+    shown: str = "{value}{interval}"
+    shown_average: str = ""
+    missing: str = ""
+    not_for: frozenset[str] = frozenset()
+
+    def __call__(self, trials: Trials, task: str) -> Optional[Terms]:
+        """Per-trial (num, den) of one seed's trials of ``task`` (``terms``)."""
+        return self.terms(trials, task)
+
+    @property
+    def ci_columns(self) -> tuple[str, ...]:
+        """(low, high) columns of its interval; () without one."""
+        if self.ci is None:
+            return ()
+        stem = self.ci or self.name
+        return f"{stem}_ci_low", f"{stem}_ci_high"
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """Its columns in a table row, in order: the counts, the value, the interval, the SE."""
+        return (*(c for c, _ in self.counts), self.name, *self.ci_columns,
+                *((self.se,) if self.se else ()))
+
+    def strata(self, cell: Cell) -> list[list[Terms]]:
+        """strata[t][s]: the terms of each task's seeds where the metric is defined, aligned by
+        trial (scene, :func:`align_by_scene`); tasks where no seed has it are left out."""
+        out = []
+        for task, seeds in cell.items():
+            have = [(trials["trial"], terms) for trials in seeds.values()
+                    if (terms := self(trials, task)) is not None]
+            if have:
+                out.append(align_by_scene(have))
+        return out
+
+    def seed_values(self, cell: Cell) -> dict[int, Optional[float]]:
+        """{seed: the mean over the tasks it ran of its ratio} for every seed of the cell, in
+        order; None where the metric is defined for none of them."""
+        out = {}
+        for s in sorted({s for seeds in cell.values() for s in seeds}):
+            v = [ratio(*terms) for task, seeds in cell.items() if s in seeds
+                 and (terms := self(seeds[s], task)) is not None]
+            out[s] = float(np.mean(v)) if v else None
+        return out
+
+
+METRICS: dict[str, Metric] = {}  # name -> metric, in the tables' column order
+
+
+def register(metric: Metric) -> Metric:
+    """Add ``metric`` to every table, after those registered before it; returns it."""
+    if metric.name in METRICS:
+        raise ValueError(f"a metric named {metric.name!r} is registered already")
+    METRICS[metric.name] = metric
+    return metric
+
+
+def metric_named(name: str) -> Metric:
+    """The registered metric ``name``; raises ValueError naming the registered ones."""
+    if name not in METRICS:
+        raise ValueError(f"unknown metric {name!r}; expected one of {tuple(METRICS)}")
+    return METRICS[name]
+
+
+def _success_terms(trials: Trials, task: str) -> Terms:
+    s = _bool_array(trials["success"], "success")
+    return s.astype(float), np.ones(s.size)
+
+
+def _efficiency_terms(trials: Trials, task: str) -> Terms:
+    return efficiency_terms(trials["n_actions"], trials["ideal_actions"])
+
+
+def _progress_terms(trials: Trials, task: str) -> Terms:
+    progress_mean_se(trials["max_progress"])  # validates the range
+    p = np.asarray(trials["max_progress"], dtype=float)
+    return p / MAX_PROGRESS, np.ones(p.size)
+
+
+def _recovery_terms(trials: Trials, task: str) -> Optional[Terms]:
+    s = _bool_array(trials["success"], "success")
+    r = _bool_array(trials["had_reversal"], "had_reversal")
+    if recovery(s, r, task) is None:
+        return None
+    return (s & r).astype(float), r.astype(float)
+
+
+def _reversal_trials(trials: Trials) -> int:
+    return int(_bool_array(trials["had_reversal"], "had_reversal").sum())
+
+
+def _recovered(trials: Trials) -> int:
+    return int((_bool_array(trials["success"], "success")
+                & _bool_array(trials["had_reversal"], "had_reversal")).sum())
+
+
+SUCCESS = register(Metric("success_rate", "Trials", _success_terms, wilson_estimate, ci="success",
+                          shown="{successes}/{trials} · {value}{interval}"))
+ACTION_EFFICIENCY = register(Metric("action_efficiency", "Action Efficiency", _efficiency_terms,
+                                    short="Efficiency"))
+PROGRESS = register(Metric("progress", "Progress", _progress_terms, se_estimate, ci=None,
+                           se="progress_se", shown="{value} ± {se}"))
+RECOVERY = register(Metric(
+    "recovery", "Recoveries", _recovery_terms, cell_wilson_estimate,
+    counts=(("reversal_trials", _reversal_trials), ("recovered", _recovered)),
+    shown="{value} ({recovered}/{reversal_trials}){interval}", shown_average="{value}{interval}",
+    missing="no reversals", not_for=NO_RECOVERY_TASKS))

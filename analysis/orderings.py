@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from analysis import paper
-from analysis.io import validate_trials
+from analysis.loading import validate_trials
 
 _OPS = {">": operator.gt, ">=": operator.ge}
 ORDERING_COLUMNS = ("profile", "ordering", "task", "method_a", "relation", "method_b", "seeds",

@@ -12,7 +12,7 @@ report the value. Known inconsistencies in the paper, kept as printed:
 - Sim Stack recoveries in C.3 (24 %, 0 %, 12 %) equal the trial rates; stored as printed.
 
 Trial counts (``trials``) are not printed in the appendix; the original code runs 50 sim trials
-per task and 10 real trials (``shared/reference/good_robot.md`` §7), consistent with every
+per task and 10 real trials (``docs/original_protocol.md`` §7), consistent with every
 printed percentage. Table 4 counts the three compared methods over four tasks (200); the
 Good Robot row's count is unknown.
 """

@@ -6,14 +6,15 @@ and the difference beside ours; latex is booktabs with every symbol escaped or s
 LaTeX macro, so plain pdflatex compiles it. csv is one long table
 (:data:`LONG_COLUMNS`: one value per row, ``policy_seed`` set on per-seed values, ``seed_sd``
 as ``<metric>_seed_sd``) that ``pd.read_csv`` reads. json holds every numeric row of every
-table, the comparisons and the warnings.
+table, the comparisons and the warnings. Every registered metric (``analysis.metrics.METRICS``)
+is a column of the results tables (its cell: :func:`metric_cell`) and rows of the long table.
 """
 from __future__ import annotations
 
 import json
 import math
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Optional, Sequence
 
 import pandas as pd
 
@@ -36,12 +37,8 @@ TITLES = {
     "comparisons": "Paired exact tests on success: McNemar, by scene with several seeds (Holm-adjusted)",
     "orderings": "The paper's orderings between methods, per policy seed (sim success, same scenes)",
 }
-_RESULT_METRICS = ("trials", "successes", "seeds", "success_rate", "action_efficiency",
-                   "progress", "progress_se", "recovery", "reversal_trials", "recovered", "tie_rate")
 _COST_METRICS = ("train_steps", "annotated_actions") + paper.EFFICIENCY_KEYS
 _CMP_METRICS = ("pairs", "seeds", "success_a", "success_b", "b10", "b01", "p", "p_holm")
-_CI = {"success_rate": "success", "action_efficiency": "action_efficiency",
-       "recovery": "recovery"}
 _TEX = {"·": r"$\cdot$", "±": r"$\pm$", "Δ": r"$\Delta$", "–": "--", "—": "---"}
 
 
@@ -58,40 +55,42 @@ def _f(v: object, spec: str = ".2f") -> str:
     return f"{v:.3g}" if spec == "g" else format(v, spec)
 
 
-def _vs(row: dict, key: str, fmt: Callable[[object], str], se: bool = False) -> str:
+def _vs(row: dict, key: str, fmt: Callable[[object], str], se: Optional[str] = None) -> str:
+    """The text after our ``key``: " (paper P, Δ D)", P +- the paper's ``se`` if it has one."""
     p = row.get(f"paper_{key}")
     if not _finite(p):
         return ""
-    ref = fmt(p) + (f" ± {fmt(row['paper_progress_se'])}" if se and _finite(
-        row.get("paper_progress_se")) else "")
+    ref = fmt(p) + (f" ± {fmt(row[f'paper_{se}'])}" if se and _finite(
+        row.get(f"paper_{se}")) else "")
     d = row.get(f"diff_{key}")
     return f" (paper {ref}, Δ {'+' if _finite(d) and d >= 0 else ''}{fmt(d)})"
 
 
-def _ci(row: dict, stem: str) -> str:
-    lo, hi = row.get(f"{stem}_ci_low"), row.get(f"{stem}_ci_high")
+def _ci(row: dict, low: str, high: str) -> str:
+    lo, hi = row.get(low), row.get(high)
     return f" [{_f(lo)}, {_f(hi)}]" if _finite(lo) and _finite(hi) else ""
 
 
-def _result_cells(row: dict) -> dict:
-    f2, averaged = _f, row.get("task") in (None, "average")
-    trials = f"{row['successes']}/{row['trials']} · {f2(row['success_rate'])}" + _ci(row, "success")
-    if row.get("task") == "unstack":
-        rec = "–"
-    elif not _finite(row["recovery"]):
-        rec = "no reversals"
-    elif averaged:  # a mean of per-task ratios: pooled counts would not match it
-        rec = f2(row["recovery"]) + _ci(row, "recovery")
+def metric_cell(row: dict, metric: metrics.Metric) -> str:
+    """One metric's text in a Table 2/4/5 row (``metric.shown``), with the paper's value."""
+    value, task = row.get(metric.name), row.get("task")
+    if task in metric.not_for:
+        text = "–"
+    elif metric.missing and not _finite(value):
+        text = metric.missing
     else:
-        rec = (f"{f2(row['recovery'])} ({row['recovered']}/{row['reversal_trials']})"
-               + _ci(row, "recovery"))
-    return {"Trials": trials + _vs(row, "success_rate", f2),
-            "Action Efficiency": f2(row["action_efficiency"]) + _ci(row, "action_efficiency")
-                                 + _vs(row, "action_efficiency", f2),
-            "Progress": f"{f2(row['progress'])} ± {f2(row['progress_se'])}"
-                        + _vs(row, "progress", f2, se=True),
-            "Recoveries": rec + _vs(row, "recovery", f2),
-            "Tie Rate": f2(row["tie_rate"]) if _finite(row.get("tie_rate")) else "–"}
+        averaged = task in (None, "average")
+        template = (metric.shown_average or metric.shown) if averaged else metric.shown
+        interval = _ci(row, *metric.ci_columns) if metric.ci_columns else ""
+        se = _f(row.get(metric.se)) if metric.se else ""
+        text = template.format_map(dict(row, value=_f(value), interval=interval, se=se))
+    return text + _vs(row, metric.name, _f, se=metric.se)
+
+
+def _result_cells(row: dict) -> dict:
+    cells = {m.label: metric_cell(row, m) for m in metrics.METRICS.values()}
+    cells["Tie Rate"] = _f(row["tie_rate"]) if _finite(row.get("tie_rate")) else "–"
+    return cells
 
 
 def _cost_cells(row: dict) -> dict:
@@ -193,7 +192,16 @@ def render(shown: pd.DataFrame, fmt: str) -> str:
 
 
 # --- the tidy long table ---------------------------------------------------------------------
+def _result_metrics() -> tuple[str, ...]:
+    """The long table's result rows: the counts, each metric's value, SE and counts, tie rate."""
+    return ("trials", "successes", "seeds",
+            *(c for m in metrics.METRICS.values()
+              for c in (m.name, *((m.se,) if m.se else ()), *(c for c, _ in m.counts))),
+            "tie_rate")
+
+
 def _long(df: pd.DataFrame, table: str, keys: Sequence[str], with_seeds: bool) -> list[dict]:
+    ci = {m.name: m.ci_columns for m in metrics.METRICS.values() if m.ci_columns}
     out = []
     for r in df.to_dict("records"):
         base = dict(table=table, method=r["method"], fold=r.get("task", "average"),
@@ -201,16 +209,16 @@ def _long(df: pd.DataFrame, table: str, keys: Sequence[str], with_seeds: bool) -
         for m in keys:
             if m not in r:
                 continue
-            stem = _CI.get(m)
+            low, high = ci.get(m, (None, None))
             out.append(base | dict(metric=m, value=r[m],
-                                   ci_low=r.get(f"{stem}_ci_low") if stem else None,
-                                   ci_high=r.get(f"{stem}_ci_high") if stem else None,
+                                   ci_low=r.get(low) if low else None,
+                                   ci_high=r.get(high) if high else None,
                                    paper=r.get(f"paper_{m}")))
         if not with_seeds:
             continue
         for s, vals in (r.get("seed_values") or {}).items():
             out += [base | dict(policy_seed=int(s), metric=m, value=vals.get(m))
-                    for m in metrics.RATE_METRICS]
+                    for m in metrics.METRICS]
         if r.get("seeds", 1) > 1:
             out += [base | dict(metric=f"{m}_seed_sd", value=v)
                     for m, v in (r.get("seed_sd") or {}).items()]
@@ -219,10 +227,11 @@ def _long(df: pd.DataFrame, table: str, keys: Sequence[str], with_seeds: bool) -
 
 def long_table(tables: dict[str, pd.DataFrame]) -> pd.DataFrame:
     """Every value of every table, one per row, in LONG_COLUMNS."""
-    rows = _long(tables["table2"], "table2", _RESULT_METRICS + _COST_METRICS[:2], True)
-    rows += _long(tables["table4"], "table4", _RESULT_METRICS, True)
+    results = _result_metrics()
+    rows = _long(tables["table2"], "table2", results + _COST_METRICS[:2], True)
+    rows += _long(tables["table4"], "table4", results, True)
     rows += _long(tables["table4"], "table4_costs", _COST_METRICS, False)
-    rows += _long(tables["table5"], "table5", _RESULT_METRICS, True)
+    rows += _long(tables["table5"], "table5", results, True)
     for r in tables["comparisons"].to_dict("records"):
         base = dict(table="comparisons", method=f"{r['method_a']} vs {r['method_b']}",
                     fold=r["task"], env=r["env"], profile=r["profile"], policy_seed=None)

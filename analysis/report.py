@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import base64
 import html
-import io as _io
+import io
 import os
 import re
 import sys
@@ -28,16 +28,11 @@ import warnings
 from pathlib import Path
 from typing import Optional, Sequence
 
-if __package__ in (None, ""):  # run as a script: import from the repo root, not analysis/
-    _HERE = Path(__file__).resolve().parent
-    sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
-    sys.path.insert(0, str(_HERE.parent))
+import numpy as np
+import pandas as pd
 
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from analysis import render, summary, tables  # noqa: E402
-from analysis.io import AnalysisWarning, default_runs_dir, warn  # noqa: E402
+from analysis import render, summary, tables
+from analysis.loading import AnalysisWarning, default_runs_dir, warn
 
 TRIAL_COLUMNS = (("method", "Method"), ("fold", "Fold"), ("env", "Env"), ("profile", "Profile"),
                  ("policy_seed", "Seed"), ("trial", "Trial"), ("success", "Success"),
@@ -76,7 +71,7 @@ def thumbnail(color: np.ndarray, px: int) -> str:
 
     img = Image.fromarray(np.ascontiguousarray(color, dtype=np.uint8))
     img = img.resize((px, max(1, round(px * img.height / img.width))), Image.NEAREST)
-    buf = _io.BytesIO()
+    buf = io.BytesIO()
     img.save(buf, format="PNG", optimize=True)
     return png_data_uri(buf.getvalue())
 
@@ -256,7 +251,7 @@ JS = """
 def figure_uri(fig) -> str:
     import matplotlib.pyplot as plt
 
-    buf = _io.BytesIO()
+    buf = io.BytesIO()
     fig.tight_layout()
     fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)

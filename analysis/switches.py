@@ -14,13 +14,10 @@ import argparse
 import sys
 from pathlib import Path
 
-if __package__ in (None, ""):  # run as a script: import from the repo root
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from analysis import metrics
+from analysis.loading import load_trials
+from ssr.core.config import TASKS
 
-from analysis import metrics  # noqa: E402
-from analysis.io import load_trials  # noqa: E402
-
-TASKS = ("stack", "row", "unstack", "vertical_square")
 PAIR_KEY = ["profile", "fold", "env", "policy_seed", "trial"]
 
 

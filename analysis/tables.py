@@ -18,7 +18,7 @@ Progress is scored by the original's test statistics (--topple-scoring original,
 the maximum reading after the trial's actions; an unstack trial of one action scores 1 and a
 failed unstack trial that read 4 its second-to-last reading) or by the earlier rule
 (--topple-scoring project: a topple keeps the progress before the toppling action); the records
-keep the raw values (analysis/io.py, docs/original_protocol.md).
+keep the raw values (analysis/loading.py, docs/original_protocol.md).
 
 Output goes to stdout only; --out DIR also writes the tables there (one file per table, and all
 of them in tables.<ext>; csv: one tidy long table), figure6.png and profiles.png.
@@ -32,16 +32,11 @@ import warnings
 from pathlib import Path
 from typing import Optional, Sequence
 
-if __package__ in (None, ""):  # run as a script: import from the repo root, not analysis/
-    _HERE = Path(__file__).resolve().parent
-    sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
-    sys.path.insert(0, str(_HERE.parent))
+import pandas as pd
 
-import pandas as pd  # noqa: E402
-
-from analysis import metrics, orderings, paper, render, summary  # noqa: E402
-from analysis.io import (DEFAULT_SCORING, AnalysisWarning, TrialDataError,  # noqa: E402
-                         UNKNOWN_PROFILE, default_runs_dir, load_trials, validate_trials, warn)
+from analysis import metrics, orderings, paper, render, summary
+from analysis.loading import (DEFAULT_SCORING, AnalysisWarning, TrialDataError, UNKNOWN_PROFILE,
+                              default_runs_dir, load_trials, validate_trials, warn)
 
 METHOD_ORDER = paper.METHOD_ORDER
 TASK_ORDER = ("stack", "unstack", "row", "vertical_square", "average")

@@ -1,5 +1,5 @@
 # python -m ssr.finetune fold=<task|all> profile=<profile> [seed=k] [train=all|head] [key=value ...]
-# Fine-tunes the fold's three base policies on its demos (good_robot.md §6 "Optional fine-tuning").
+# Fine-tunes the fold's three base policies on its demos (docs/original_protocol.md §5 "Fine-tuning").
 # Always a Hydra multirun (no -m needed) on the project's sweeper (ssr/harness/sweeper.py): one job per
 # (fold, seed); fold=all / fold=row,stack / fold=glob(*) and seed=0,1,2 sweep; every job is checked
 # before any starts and a failed job does not stop the others. --cfg job prints one job's config.

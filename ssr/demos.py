@@ -14,14 +14,16 @@ from ssr.core.config import TASKS, Profile, check_task, load_profile
 from ssr.core.geometry import PRIMITIVES
 from ssr.core.types import Action
 from ssr.records.demos import DEMO_DIR, PAIRS, Demo, DemoError, DemoStep, demo_path, save_demo
+from ssr.world.tasks import TASK_SPECS
 
 MAX_SEED_TRIES = 40
 
 
 def expected_progress(task: str, k: int, primitive: str) -> int:
-    """Progress after action k (0-based) of a clean demo: unstack rises on grasps, others on places."""
+    """Progress after action k (0-based) of a clean demo: it rises on the task's ``advances_on``
+    primitive (unstack: grasps; the others: places)."""
     pair = k // 2
-    if task == "unstack":
+    if TASK_SPECS[task].advances_on == "grasp":
         return min(4, pair + 2)
     return pair + 2 if primitive == "place" else pair + 1
 
@@ -53,9 +55,7 @@ def record_scripted(task: str, profile: Profile, seed: int, variant: str) -> Dem
 
 def scripted_demos(task: str, profile: Profile, n: int) -> list[Demo]:
     """n clean, varied demos of ``task`` from the demo seed range (disjoint from test seeds)."""
-    from ssr.world.demonstrator import VARIANTS
-
-    variants = VARIANTS[task]
+    variants = TASK_SPECS[task].variants
     base = profile.eval.demo_seed_base + 1000 * TASKS.index(task)
     demos: list[Demo] = []
     seed = base

@@ -156,7 +156,7 @@ def run_job(cfg: DictConfig | FinetuneJobCfg) -> list[dict]:
     from ssr.core.checkpoints import REPO, CheckpointError
     from ssr.records.demos import DemoError
     from ssr.methods import other_tasks
-    from ssr.sweep import job_threads
+    from ssr.harness.jobs import job_threads
 
     job = check(cfg) if isinstance(cfg, FinetuneJobCfg) else resolve(cfg)
     recipe = _recipe(job).validate()

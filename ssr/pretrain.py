@@ -35,7 +35,7 @@ from omegaconf import DictConfig
 from ssr.core.config import CONF_DIR, TASKS, Profile, validate_profile
 from ssr.core.provenance import REPO
 from ssr.harness.sweeper import App, BadInput, JobFailed, typed, writable_dir
-from ssr.world.tasks import TASK_INFO, TaskCfg
+from ssr.world.tasks import TASK_SPECS, TaskCfg
 
 PROG = "python -m ssr.pretrain"
 SUMMARY_KEYS = ("task", "profile", "seed", "actions", "train_steps", "success_rate", "success_rate_n", "wall_time_s",
@@ -90,7 +90,7 @@ def resolve(cfg: DictConfig) -> PretrainJob:
         raise BadInput(f"task=all reached a job: run it through `{PROG}` (its sweeper expands all)")
     if task not in TASKS:
         raise BadInput(f"unknown task {task!r}; valid: {', '.join(TASKS)}, all")
-    info = TASK_INFO[task]
+    info = TASK_SPECS[task]
     for key in ("ideal_actions", "place_dilation_m", "place_release_m"):
         if getattr(c.task, key) != getattr(info, key):
             raise BadInput(f"task.{key}={getattr(c.task, key)}: task metadata comes from conf/task/{task}.yaml, "
@@ -121,7 +121,7 @@ def run_job(cfg: DictConfig) -> dict:
     job = resolve(cfg)
     from ssr.core.checkpoints import CheckpointError
     from ssr.methods.spotq.trainer import ResumeError, pretrain
-    from ssr.sweep import bar_position, job_threads
+    from ssr.harness.jobs import bar_position, job_threads
 
     threads = job_threads(job.threads if job.threads is not None else job.profile.spotq.threads)
     profile = replace(job.profile, spotq=replace(job.profile.spotq, threads=threads))  # the trainer sets it

@@ -1,4 +1,4 @@
-"""``python -m ssr.record info FILE`` / ``recover FILE [--out OUT]``: the record CLI (``ssr.records``)."""
+"""``python -m ssr.record info FILE`` / ``recover FILE [--out OUT]``: the record CLI (``ssr.records.cli``)."""
 import sys
 
 from ssr.records import main

@@ -13,22 +13,27 @@ fingerprint (``ssr.harness.fingerprint``); matching complete trials are skipped,
 to ``OUT/.damaged/`` and redone, and records made with other inputs stop the job unless
 ``overwrite=changed``. Per-trial claims (``ssr.harness.claims``) let several sweeps share one OUT.
 ``ssr.harness.sweeper`` expands ``all``, checks every job before any starts, and ends with a table.
+
+This module is the entry point: the config schema, :func:`resolve` (one job's config, checked and
+typed, ``method.options`` included), the sweeper's hooks (:data:`APP`) and :func:`cli`. The job
+loop is ``ssr.harness.jobs``.
 """
 from __future__ import annotations
 
-import functools
-import os
 import sys
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
 import hydra
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf import MISSING, DictConfig
 
 from ssr.core.config import CONF_DIR, TASKS, EnvCfg, Profile, validate_profile
-from ssr.harness.sweeper import App, BadInput, JobFailed, choices, typed, writable_dir  # noqa: F401 (re-exported)
+from ssr.records.schema import RunLayout
+from ssr.harness.jobs import Job, bar_position, job_threads  # noqa: F401 (re-exported)
+from ssr.harness.sweeper import (App, BadInput, JobFailed, choices, default_choice, group_values,  # noqa: F401 (re-exported)
+                                 typed, writable_dir)
 
 SEED_RANGES = ("seed_base", "val_seed_base", "demo_seed_base")
 
@@ -57,29 +62,6 @@ class SweepCfg:
 
 
 ConfigStore.instance().store(name="sweep_schema", node=SweepCfg)
-
-
-@dataclass
-class Job:
-    """One (method, fold, policy_seed) job, checked (:func:`resolve`)."""
-
-    method: str
-    options: dict
-    fold: str
-    policy_seed: int
-    profile: Profile
-    env: EnvCfg
-    trials: range
-    out: Path
-    overwrite: Optional[str]
-    threads: int
-    progress_bar: bool
-    video: Optional[str]
-    view: Optional[str]
-
-    @property
-    def label(self) -> str:
-        return f"{self.method}/{self.fold}/s{self.policy_seed}" + ("" if self.env.name == "sim" else f"/{self.env.name}")
 
 
 # ------------------------------------------------------------------------------------ checks
@@ -112,8 +94,9 @@ def _legacy_records(out: Path, method: str, fold: str, env: str) -> Optional[Pat
 def resolve(cfg: DictConfig) -> Job:
     """Check one job's composed config and return it typed; BadInput names what is wrong."""
     from ssr.harness import hooks
-    from ssr.methods import METHODS
     from ssr.harness.trial import MAX_TRIALS
+    from ssr.methods import METHODS, method_options
+    from ssr.methods.options import OptionsError
 
     schema: SweepCfg = typed(cfg, SweepCfg, "python -m ssr.sweep")
     method, fold = schema.method.name, schema.fold
@@ -123,6 +106,10 @@ def resolve(cfg: DictConfig) -> Job:
         raise BadInput(f"unknown method {method!r}; valid: {', '.join(METHODS)}, all")
     if fold not in TASKS:
         raise BadInput(f"unknown fold {fold!r}; valid: {', '.join(TASKS)}, all")
+    try:
+        options = method_options(method, schema.method.options)
+    except OptionsError as e:
+        raise BadInput(str(e)) from None
     try:
         validate_profile(schema.profile)
     except ValueError as e:
@@ -153,189 +140,49 @@ def resolve(cfg: DictConfig) -> Job:
     if legacy is not None:
         raise BadInput(f"{legacy} is in the layout before policy seeds; move {legacy.parent}/trial_*.mcap into "
                        f"{legacy.parent}/s0/ (seed 0) or use a new out=")
-    return Job(method, dict(schema.method.options), fold, int(schema.policy_seed), schema.profile, schema.env,
+    return Job(method, options, fold, int(schema.policy_seed), schema.profile, schema.env,
                range(schema.first_trial, schema.first_trial + n), out, schema.overwrite, int(schema.threads),
                bool(schema.progress_bar), schema.video, schema.view)
 
 
-def job_threads(requested: int) -> int:
-    """Torch threads for this job: ``requested`` when > 0; 0 = auto: ``SLURM_CPUS_PER_TASK``, else
-    the launcher's ``cpus_per_task`` (submitit), else the CPUs this process may run on (affinity)
-    divided by the launcher's parallel jobs (joblib ``n_jobs``)."""
-    if requested > 0:
-        return requested
-    slurm = os.environ.get("SLURM_CPUS_PER_TASK", "")
-    if slurm.isdigit() and int(slurm) > 0:
-        return int(slurm)
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    launcher = _launcher_cfg()
-    per_task = launcher.get("cpus_per_task")
-    if isinstance(per_task, int) and per_task > 0:
-        return min(per_task, cpus)
-    n_jobs = launcher.get("n_jobs") or 1
-    n_jobs = cpus if n_jobs < 0 else n_jobs
-    return max(1, cpus // max(1, n_jobs))
+def _check_option_keys(overrides: Sequence[str]) -> None:
+    """``method.options.K=V`` for a K that a method it reaches lacks: one line naming the valid keys
+    (Hydra's composition error would not name them). Values are typed by :func:`resolve`."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
 
+    from ssr.methods import check_option_keys
+    from ssr.methods.options import OptionsError
 
-def _launcher_cfg() -> dict:
-    try:
-        from hydra.core.hydra_config import HydraConfig
-
-        return OmegaConf.to_container(HydraConfig.get().launcher, resolve=True)
-    except Exception:  # not under Hydra (tests call run_job directly)
-        return {}
-
-
-def bar_position() -> int:
-    """tqdm line for this job: its index among the launcher's parallel jobs, else 0."""
-    try:
-        from hydra.core.hydra_config import HydraConfig
-
-        n_jobs = int(_launcher_cfg().get("n_jobs") or 1)
-        return int(HydraConfig.get().job.num) % n_jobs if n_jobs > 1 else 0
-    except Exception:
-        return 0
+    parsed = OverridesParser.create().parse_overrides(list(overrides))
+    keys = [o.key_or_group.split(".")[2] for o in parsed if o.key_or_group.startswith("method.options.")
+            and not o.is_delete()]
+    if not keys:
+        return
+    picks = [o for o in parsed if o.key_or_group == "method" and o.package is None and not o.is_delete()]
+    for method in group_values(picks[-1], APP.expands) if picks else [default_choice(APP.config_name, "method")]:
+        try:
+            check_option_keys(method, keys)
+        except OptionsError as e:
+            raise BadInput(str(e)) from None
 
 
 # --------------------------------------------------------------------------------------- a job
 
 
 def run_job(cfg: DictConfig) -> dict:
-    """One (method, fold, policy_seed): run every pending trial of the range. Returns a picklable
-    dict (label, method, fold, policy_seed, env, out, trials, complete, successes, ran, skipped,
-    busy, damaged, redone); raises BadInput or JobFailed (one line each)."""
+    """One (method, fold, policy_seed): run every pending trial of the range (``ssr.harness.jobs.run``,
+    which says what it returns); raises BadInput or JobFailed (one line each)."""
     job = resolve(cfg)
-    from ssr.core.checkpoints import CheckpointError
-    from ssr.records.demos import DemoError
-    from ssr.harness.hooks import HookError
-    from ssr.records import RecordError
+    from ssr.harness.jobs import run
 
-    try:
-        return _run(job)
-    except JobFailed as e:
-        message = str(e)
-    except (CheckpointError, DemoError, RecordError, HookError) as e:
-        message = str(e).splitlines()[0]
-    raise JobFailed(message)  # the sweeper lists it at the end
-
-
-def _run(job: Job) -> dict:
-    import torch
-    from tqdm import tqdm
-
-    from ssr.harness import hooks
-    from ssr.harness.claims import clear_if_stale, holder, try_claim
-    from ssr.harness.fingerprint import diff, fingerprint, trial_inputs
-    from ssr.methods import build_method
-    from ssr.records import RecordError, read_trial_metadata
-    from ssr.harness.runs import inspect, quarantine, row_of, sync_index, upsert_row
-    from ssr.harness.trial import checkpoint_hashes, demo_hashes, run_trial, trial_path, trial_seed
-
-    torch.set_num_threads(job_threads(job.threads))
-    say = functools.partial(tqdm.write, file=sys.stderr)
-    try:
-        policy = build_method(job.method, job.fold, job.profile, job.env, policy_seed=job.policy_seed, **job.options)
-    except TypeError as e:  # an unknown method option
-        raise JobFailed(f"bad method.options for {job.method}: {e}") from None
-    common = dict(method=job.method, options=job.options, policy_seed=job.policy_seed, profile=asdict(job.profile),
-                  env=asdict(job.env), fold=job.fold, checkpoints=checkpoint_hashes(policy), demos=demo_hashes(policy))
-    plan = []
-    for t in job.trials:
-        inputs = trial_inputs(**common, trial=t, trial_seed=trial_seed(job.profile, job.fold, t))
-        path = trial_path(job.out, job.method, job.fold, t, job.env.name, job.policy_seed)
-        ident = {"method": job.method, "fold": job.fold, "env": job.env.name, "trial": t, "policy_seed": job.policy_seed}
-        fp = fingerprint(inputs)
-        plan.append((t, path, ident, inputs, fp, inspect(path, ident, fp)))
-    rel = {t: path.relative_to(job.out).as_posix() for t, path, *_ in plan}
-    changed = [p for p in plan if p[5].kind == "changed"]
-    if changed and job.overwrite != "changed":
-        try:
-            old = read_trial_metadata(changed[0][1]).get("fingerprint", {}).get("inputs")
-        except RecordError:
-            old = None
-        raise JobFailed(f"{len(changed)} of {len(plan)} trials in {changed[0][1].parent} were made with other "
-                        f"inputs ({rel[changed[0][0]]}: {diff(old, changed[0][3])}); use a new out= to keep both, or "
-                        "overwrite=changed to redo them")
-    done = {t: st.summary for t, _, _, _, _, st in plan if st.kind == "done"}
-    for t, path, *_ in plan:
-        if t in done:
-            clear_if_stale(path, job.out)  # a claim left by a process killed after the record was complete
-    why = sync_index(job.out, {rel[t]: s for t, s in done.items()})
-    if why:
-        say(f"{job.label}: rewrote {job.out}/index.jsonl from the records ({why})")
-    video_n = hooks.parse_video(job.video)
-    for t, path, *_ in plan:
-        if t in done and video_n and t - job.trials.start < video_n and not hooks.video_path(path).exists():
-            hooks.write_video(path, job.video)
-    pending = [p for p in plan if p[5].kind != "done"]
-    stats = {"ran": 0, "busy": 0, "damaged": 0, "redone": 0}
-    if not pending:
-        say(f"{job.label}: all {len(plan)} trials complete in {job.out}, nothing to do")
-    resolved = {"method": {"name": job.method, "options": job.options}, "policy_seed": job.policy_seed,
-                "profile": asdict(job.profile), "env": asdict(job.env), "fold": job.fold}
-    wins = sum(bool(s["success"]) for s in done.values())
-    bar = tqdm(pending, desc=job.label, unit="trial", disable=not job.progress_bar, position=bar_position(),
-               dynamic_ncols=True)
-    busy_by = set()
-    for t, path, ident, inputs, fp, _ in bar:
-        claim = try_claim(path, job.out)
-        if claim is None:
-            stats["busy"] += 1
-            busy_by.add(holder(path))
-            continue
-        with claim:
-            state = inspect(path, ident, fp)  # again, now that this process holds the trial
-            if state.kind == "done":
-                done[t] = state.summary
-                wins += bool(state.summary["success"])
-                continue
-            if state.kind == "damaged":
-                dest = quarantine(job.out, path, state.detail)
-                stats["damaged"] += 1
-                say(f"{job.label}: {rel[t]} was damaged ({state.detail}); moved to {dest.relative_to(job.out)}, redoing it")
-            stats["redone"] += state.kind == "changed"
-            tmp = path.with_name(path.name + ".tmp")
-            if tmp.is_symlink():
-                raise JobFailed(f"{tmp} is a symlink (to {os.readlink(tmp)}); refusing to write a record "
-                                "through it: remove it and resume")
-            row = run_trial(job.method, policy, job.fold, t, job.profile, job.env, path, resolved,
-                            policy_seed=job.policy_seed, fingerprint={"sha256": fp, "inputs": inputs})
-            upsert_row(job.out, row_of(row, rel[t]))
-        done[t] = row
-        stats["ran"] += 1
-        wins += bool(row["success"])
-        bar.set_postfix(success=f"{wins}/{len(done)}", last=row["end_reason"])
-        if video_n and t - job.trials.start < video_n:
-            hooks.write_video(path, job.video)
-        if job.view:
-            hooks.stream(path)
-    bar.close()
-    if busy_by:
-        say(f"{job.label}: {stats['busy']} trial(s) were in progress in another sweep ({', '.join(sorted(busy_by))}); "
-            "they are not counted here")
-    sync_index(job.out)
-    _point_latest(job.out)
-    return {"label": job.label, "method": job.method, "fold": job.fold, "policy_seed": job.policy_seed,
-            "env": job.env.name, "out": str(job.out), "trials": len(plan), "complete": len(done),
-            "successes": sum(bool(s["success"]) for s in done.values()), "skipped": len(plan) - len(pending), **stats}
-
-
-def _point_latest(out: Path) -> None:
-    """runs/latest -> the sweep's output (what ``analysis/tables.py`` reads by default)."""
-    latest = out.parent / "latest"
-    if out.parent.name != "runs" or (latest.exists() and not latest.is_symlink()):
-        return
-    tmp = out.parent / f".latest.{os.getpid()}"
-    tmp.unlink(missing_ok=True)
-    tmp.symlink_to(out.name)
-    os.replace(tmp, latest)  # atomic, so parallel jobs cannot collide
+    return run(job)
 
 
 # ------------------------------------------------------------------------ the sweeper's hooks
 
 
 def _label(cfg: DictConfig) -> str:
-    return f"{cfg.method.name}/{cfg.fold}/s{cfg.policy_seed}" + ("" if cfg.env.name == "sim" else f"/{cfg.env.name}")
+    return RunLayout(cfg.method.name, cfg.fold, int(cfg.policy_seed), cfg.env.name).folder.as_posix()
 
 
 def summary_table(results: Sequence[dict]) -> str:
@@ -389,7 +236,7 @@ def _unlearned_at_seed_0(job: list[str]) -> tuple[list[str], Optional[str]]:
 
 APP = App(prog="python -m ssr.sweep", script="ssr-sweep", config_name="sweep", groups=("method", "fold", "profile", "env"),
           expands=("method", "fold"), check=resolve, label=_label, summary=summary_table, interrupted=_interrupted,
-          normalize=_unlearned_at_seed_0)
+          normalize=_unlearned_at_seed_0, check_overrides=_check_option_keys)
 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="sweep", version_base="1.3")

@@ -225,7 +225,7 @@ def test_record_files_skip_what_is_not_a_record(tmp_path):
     (tmp_path / ".damaged" / "a").mkdir(parents=True)
     shutil.copy(good, tmp_path / ".damaged" / "a" / "trial_001.mcap")
     assert runs.record_files(tmp_path) == [good]
-    from analysis.io import load_runs_dir
+    from analysis.loading import load_runs_dir
 
     assert [r["path"] for r in load_runs_dir(tmp_path)] == ["oracle/row/s0/trial_000.mcap"]
 
@@ -347,7 +347,7 @@ def test_recovered_copy_is_never_read_by_the_tables(tmp_path, capsys):
     assert main(["recover", str(path)]) == 0
     copy = path.with_name("trial_000.recovered.mcap")
     assert copy.exists() and validate_trial(copy)["trial"] == 0
-    from analysis.io import load_trials
+    from analysis.loading import load_trials
 
     assert len(load_trials([tmp_path])) == 1
     assert main(["recover", str(path), "--out", str(path)]) == 2

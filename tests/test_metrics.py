@@ -1,5 +1,5 @@
 """Metrics against hand-computed values (analysis/metrics.py, analysis/summary.py); row
-validation (analysis/io.py)."""
+validation (analysis/loading.py)."""
 from __future__ import annotations
 
 import ast
@@ -11,7 +11,7 @@ import pytest
 
 from analysis import metrics as M
 from analysis import summary as S
-from analysis.io import AnalysisWarning, TrialDataError, validate_trials
+from analysis.loading import AnalysisWarning, TrialDataError, validate_trials
 from conftest import REPO
 
 IDEAL = {"stack": 6, "unstack": 6, "row": 4, "vertical_square": 6}
@@ -28,7 +28,7 @@ def trial(method: str, task: str, seq: list[int], success: bool, trial: int = 0,
     return row
 
 
-# Peers' Wilson 95 % table for n = 50 (shared/reference/peers.md §4), to 3 decimals.
+# Wilson 95 % intervals for n = 50 (z = 1.96), to 3 decimals: an independent table to check the implementation by.
 WILSON_50 = {0: (0.000, 0.071), 5: (0.043, 0.214), 10: (0.112, 0.330), 25: (0.366, 0.634),
              40: (0.670, 0.888), 45: (0.786, 0.957), 48: (0.865, 0.989), 50: (0.929, 1.000)}
 
@@ -375,12 +375,12 @@ def _imports(module: str) -> set[str]:
     return out
 
 
-def test_metrics_is_pure_and_below_io() -> None:
-    # metrics: numpy, scipy and the standard library only; io builds on it, never the reverse.
+def test_metrics_is_pure_and_below_loading() -> None:
+    # metrics: numpy, scipy and the standard library only; loading builds on it, never the reverse.
     roots = {name.split(".")[0] for name in _imports("metrics")}
-    assert roots <= {"__future__", "math", "warnings", "typing", "numpy", "scipy"}, roots
-    assert "analysis.metrics" in _imports("io")
-    assert not {"analysis.summary", "analysis.tables"} & _imports("io")
+    assert roots <= {"__future__", "dataclasses", "math", "warnings", "typing", "numpy", "scipy"}, roots
+    assert "analysis.metrics" in _imports("loading")
+    assert not {"analysis.summary", "analysis.tables"} & _imports("loading")
 
 
 def test_a_topple_earns_no_progress() -> None:

@@ -6,9 +6,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from ssr.core.config import TASKS
+from ssr.core.config import ORIGINAL_TASK_ORDER, TASKS
 from ssr.world import tasks
-from ssr.world.tasks import (TASK_INFO, classify_transition, is_reversal, progress, row_size,
+from ssr.world.tasks import (TASK_SPECS, classify_transition, is_reversal, progress, row_size,
                              stack_height, tilt_deg, vertical_square_score)
 
 H = tasks.HALF_BLOCK_M  # centre height of a block on the table
@@ -201,12 +201,24 @@ def test_transition_errors_and_is_reversal():
         classify_transition("pile", 1, 2, "grasp", True)
 
 
-# --- metadata ------------------------------------------------------------------------------------
-def test_task_info():
-    assert tuple(TASK_INFO) == TASKS
-    assert TASK_INFO["row"].ideal_actions == 4 and TASK_INFO["stack"].ideal_actions == 6
-    assert TASK_INFO["unstack"].place_dilation_m is None
-    assert TASK_INFO["vertical_square"].place_dilation_m == pytest.approx(0.05)
-    assert all(TASK_INFO[t].name == t for t in TASKS)
+# --- the registry ----------------------------------------------------------------------------
+def test_registry_keys_are_the_task_names():
+    assert tuple(TASK_SPECS) == TASKS                     # every task, in the one order of the names
+    assert sorted(ORIGINAL_TASK_ORDER) == sorted(TASKS)   # the original's order: the same names
+
+
+def test_task_specs():
+    assert TASK_SPECS["row"].ideal_actions == 4 and TASK_SPECS["stack"].ideal_actions == 6
+    assert TASK_SPECS["unstack"].place_dilation_m is None
+    assert TASK_SPECS["vertical_square"].place_dilation_m == pytest.approx(0.05)
+    assert all(TASK_SPECS[t].name == t for t in TASKS)
+    assert {t: (s.advances_on, s.start) for t, s in TASK_SPECS.items()} == {
+        "stack": ("place", "scatter"), "row": ("place", "scatter"), "unstack": ("grasp", "tower"),
+        "vertical_square": ("place", "scatter")}
+    assert TASK_SPECS["vertical_square"].variants == ("rows_first", "stacks_first")
     with pytest.raises(dataclasses.FrozenInstanceError):
-        TASK_INFO["row"].ideal_actions = 3  # type: ignore[misc]
+        TASK_SPECS["row"].ideal_actions = 3  # type: ignore[misc]
+    with pytest.raises(ValueError, match="advances_on='push'; valid: grasp, place"):
+        dataclasses.replace(TASK_SPECS["row"], advances_on="push")
+    with pytest.raises(ValueError, match="start='pile'; valid: scatter, tower"):
+        dataclasses.replace(TASK_SPECS["row"], start="pile")

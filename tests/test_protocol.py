@@ -133,7 +133,7 @@ def test_bad_switch_values_are_rejected():
 @pytest.mark.parametrize("task", ["stack", "unstack"])
 def test_record_had_reversal_matches_the_analysis_definition(task):
     """A drop of progress is a reversal for every task (an unstack drop is a block put back on the
-    tower; a topple is a rise): the record's flag must equal what analysis/io derives from the
+    tower; a topple is a rise): the record's flag must equal what analysis/loading derives from the
     progress, or every such unstack record prints a "had_reversal disagrees" warning."""
     from analysis.metrics import detect_reversal
     from ssr.harness.trial import had_reversal

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis.io import validate_trials
+from analysis.loading import validate_trials
 from analysis.metrics import scored_max_progress
 from ssr.core.config import load_profile
 from ssr.harness.fingerprint import fingerprint, trial_inputs
@@ -45,7 +45,7 @@ def _arrange(world, keep: dict) -> None:
 
 # --- 1. place release heights ------------------------------------------------------------------
 def test_release_heights_are_task_metadata():
-    assert {t: tasks.TASK_INFO[t].place_release_m for t in tasks.TASKS} == {
+    assert {t: tasks.TASK_SPECS[t].place_release_m for t in tasks.TASKS} == {
         "stack": 0.05, "row": 0.01, "unstack": 0.01, "vertical_square": 0.05}
     assert place_release_m("row", "original") == 0.01 and place_release_m("stack", "uniform") == PLACE_CLEARANCE
     with pytest.raises(ValueError, match="valid: original, uniform"):

@@ -134,7 +134,7 @@ def test_resume_repairs_damage_and_a_kill_between_rename_and_index(tmp_path):
         line = next(x for x in errors(proc) if f"random/row/s0/trial_{t:03d}.mcap was damaged (" in x)
         assert why in line and line.endswith("redoing it")
     assert "rewrote" in proc.stderr and not claim_path(paths[3]).exists()
-    from analysis.io import load_trials
+    from analysis.loading import load_trials
 
     assert len(load_trials([out])) == 5
 
@@ -172,6 +172,7 @@ def test_symlinked_tmp_is_refused(tmp_path):
     (["out={file}"], "error: out={file} is a file, not a folder; give a folder for the records"),
     (["profile.world.heightmap_px=12"], "error: profile.world.heightmap_px=12: must be a multiple of 8 and >= 16"),
     (["+foo=1"], "error: unknown key(s) foo; see `python -m ssr.sweep --help` for the keys"),
+    (["+method.options.masks=false"], "error: method.options.masks: oracle has no such option; it takes none"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, want):
     file = tmp_path / "afile"
@@ -288,7 +289,7 @@ def test_methods_without_learned_parts_run_once_over_policy_seeds(capsys):
 
 
 def test_job_threads_follow_slurm_or_affinity(monkeypatch):
-    from ssr import sweep as S
+    from ssr.harness import jobs as S
 
     monkeypatch.delenv("SLURM_CPUS_PER_TASK", raising=False)
     cpus = len(os.sched_getaffinity(0))
@@ -323,7 +324,7 @@ def test_policy_seeds_sweep_into_their_own_folders(tmp_path):
     """spot_q on row has smoke checkpoints for seeds 0 and 1 (checkpoints/smoke/spotq-row-s{0,1}.pt);
     oracle has no learned parts and runs once."""
     from analysis import tables
-    from analysis.io import load_trials
+    from analysis.loading import load_trials
 
     out = tmp_path / "runs"
     proc = sweep("method=choice(spot_q,oracle)", "fold=glob(r*)", "policy_seed=0,1", "trials=2", *SMOKE, f"out={out}")
@@ -365,7 +366,7 @@ def test_ctrl_c_is_one_line_saying_how_to_resume(tmp_path):
 def test_kill_at_random_points_then_resume_equals_an_uninterrupted_run(tmp_path):
     """At least 10 kill -9 at random moments (start-up, mid-trial, around the rename and the index
     write), then a resume: the tables equal those of a run that was never killed."""
-    from analysis.io import load_trials
+    from analysis.loading import load_trials
     from analysis.tables import build_all
 
     args = ["method=oracle,random", "fold=stack", "trials=8", *SMOKE]

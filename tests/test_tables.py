@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis import figure, io, metrics, paper, render, summary, tables
+from analysis import figure, loading, metrics, paper, render, summary, tables
 from conftest import REPO, run_cli  # tests/ is on sys.path (rootdir import mode)
 from test_metrics import trial
 
@@ -98,7 +98,7 @@ def test_json_from_index_and_csv(tmp_path: Path, capsys) -> None:
 
 
 def test_table4_values_and_paper_difference() -> None:
-    df = io.validate_trials(pd.DataFrame(sim_rows()))
+    df = loading.validate_trials(pd.DataFrame(sim_rows()))
     t4 = tables.build_table4(df).set_index("method")
     ccd = t4.loc["ssr_ccd"]
     assert ccd.success_rate == pytest.approx(2 / 3)
@@ -112,7 +112,7 @@ def test_table4_values_and_paper_difference() -> None:
 def test_table5_labels_proxy_and_real() -> None:
     rows = [trial("ssr_ccd", "stack", [1, 2, 3, 4], True, t, env=e)
             for e in ("shifted", "real", "sim") for t in range(2)]
-    t5 = tables.build_table5(io.validate_trials(pd.DataFrame(rows)))
+    t5 = tables.build_table5(loading.validate_trials(pd.DataFrame(rows)))
     labels = dict(zip(t5["env"], t5["setting"]))
     assert labels == {"shifted": "sim-to-real proxy", "real": "real"}
     assert list(t5["task"]) == ["stack", "average", "stack", "average"]
@@ -124,7 +124,7 @@ def test_paired_mcnemar_with_holm() -> None:
     rows = [trial("ssr_ccd", "stack", [1, 4] if s else [1, 2], s, t) for t, s in enumerate(a)]
     rows += [trial("ssr_l2cd", "stack", [1, 4] if s else [1, 2], s, t) for t, s in enumerate(b)]
     rows += [trial("transporter", "stack", [1, 2], False, t) for t in range(10)]
-    cmp = tables.paired_comparisons(io.validate_trials(pd.DataFrame(rows)))
+    cmp = tables.paired_comparisons(loading.validate_trials(pd.DataFrame(rows)))
     row = cmp[(cmp.method_b == "ssr_l2cd") & (cmp.task == "stack")].iloc[0]
     assert (row.b10, row.b01, row.pairs, row.seeds) == (6, 1, 10, 1)
     assert row.p == pytest.approx(0.125)
@@ -151,12 +151,12 @@ def test_csv_and_parquet_inputs_agree(tmp_path: Path) -> None:
     df.assign(progress_seq=df["progress_seq"].map(lambda s: " ".join(map(str, s)))).to_csv(
         tmp_path / "t.csv", index=False)
     df.to_parquet(tmp_path / "t.parquet")
-    a = tables.build_table2(io.load_trials(trials_files=[tmp_path / "t.csv"]))
-    b = tables.build_table2(io.load_trials(trials_files=[tmp_path / "t.parquet"]))
+    a = tables.build_table2(loading.load_trials(trials_files=[tmp_path / "t.csv"]))
+    b = tables.build_table2(loading.load_trials(trials_files=[tmp_path / "t.parquet"]))
     pd.testing.assert_frame_equal(a, b)
     (tmp_path / "t.txt").write_text("x")
-    with pytest.raises(io.TrialDataError, match="unsupported format"):
-        io.read_trials_file(tmp_path / "t.txt")
+    with pytest.raises(loading.TrialDataError, match="unsupported format"):
+        loading.read_trials_file(tmp_path / "t.txt")
 
 
 def test_bad_external_table_exits_1_naming_the_column(tmp_path: Path, capsys) -> None:
@@ -201,8 +201,8 @@ def test_corrupt_and_tmp_records_counted_in_one_warning(tmp_path, monkeypatch, c
     d = tmp_path / "ssr_ccd" / "stack"
     (d / "trial_002.mcap").write_text("garbage")
     (d / "trial_003.mcap.tmp").write_text("in flight")
-    with pytest.warns(io.AnalysisWarning) as got:
-        rows = io.load_runs_dir(tmp_path)
+    with pytest.warns(loading.AnalysisWarning) as got:
+        rows = loading.load_runs_dir(tmp_path)
     assert len(got) == 1
     msg = str(got[0].message)
     assert "1 corrupt/truncated record(s) (ssr_ccd/stack/trial_002.mcap)" in msg
@@ -217,17 +217,17 @@ def test_index_freshness(tmp_path, monkeypatch) -> None:
     monkeypatch.setitem(sys.modules, "ssr.records", fake_record_module(calls))
     rows = make_records(tmp_path)
     index = write_index(tmp_path, rows)  # rows without "path": matched by (method, fold, trial)
-    assert len(io.load_runs_dir(tmp_path)) == 2 and calls == []
+    assert len(loading.load_runs_dir(tmp_path)) == 2 and calls == []
     write_index(tmp_path, [dict(rows[0], path="ssr_ccd/stack/trial_000.mcap")])
-    assert len(io.load_runs_dir(tmp_path)) == 2  # trial_001 missing from the index: rebuilt
+    assert len(loading.load_runs_dir(tmp_path)) == 2  # trial_001 missing from the index: rebuilt
     assert calls == ["trial_000.mcap", "trial_001.mcap"]
     calls.clear()
     write_index(tmp_path, [dict(r, path=f"ssr_ccd/stack/trial_{i:03d}.mcap")
                            for i, r in enumerate(rows)])
-    assert len(io.load_runs_dir(tmp_path)) == 2 and calls == []
+    assert len(loading.load_runs_dir(tmp_path)) == 2 and calls == []
     past = index.stat().st_mtime - 10
     os.utime(index, (past, past))  # a record newer than the index: stale
-    io.load_runs_dir(tmp_path)
+    loading.load_runs_dir(tmp_path)
     assert len(calls) == 2
 
 
@@ -240,7 +240,7 @@ def test_index_rows_whose_record_is_gone_make_it_stale(tmp_path, monkeypatch) ->
     paths = [f"ssr_ccd/stack/trial_{i:03d}.mcap" for i in range(2)]
     write_index(tmp_path, [dict(r, path=p) for r, p in zip(rows, paths)])
     (tmp_path / paths[1]).unlink()
-    got = io.load_runs_dir(tmp_path)
+    got = loading.load_runs_dir(tmp_path)
     assert sorted(r["trial"] for r in got) == [0] and calls == ["trial_000.mcap"]
     # The same for an index without paths (rows matched by method, fold, policy seed, trial).
     make = tmp_path / "nopath"
@@ -248,12 +248,12 @@ def test_index_rows_whose_record_is_gone_make_it_stale(tmp_path, monkeypatch) ->
     write_index(make, [dict(r, path=None) for r in rows])
     (make / paths[1]).unlink()
     calls.clear()
-    assert sorted(r["trial"] for r in io.load_runs_dir(make)) == [0]
+    assert sorted(r["trial"] for r in loading.load_runs_dir(make)) == [0]
     # An index alone (results/cpu: no records beside it) is still read as it is.
     alone = tmp_path / "alone"
     write_index(alone, [dict(r, path=p) for r, p in zip(rows, paths)])
     calls.clear()
-    assert len(io.load_runs_dir(alone)) == 2 and calls == []
+    assert len(loading.load_runs_dir(alone)) == 2 and calls == []
 
 
 @pytest.mark.slow
@@ -299,8 +299,8 @@ def test_real_mcap_records_with_a_truncated_one(tmp_path: Path, capsys) -> None:
     data = (d / "trial_001.mcap").read_bytes()
     (d / "trial_002.mcap").write_bytes(data[: len(data) // 2])  # truncated
     (d / "trial_003.mcap.tmp").write_bytes(data[:100])  # in flight
-    with pytest.warns(io.AnalysisWarning, match=r"1 corrupt/truncated .*trial_002.*1 incomplete"):
-        loaded = io.load_runs_dir(tmp_path)
+    with pytest.warns(loading.AnalysisWarning, match=r"1 corrupt/truncated .*trial_002.*1 incomplete"):
+        loaded = loading.load_runs_dir(tmp_path)
     assert sorted(r["trial"] for r in loaded) == [0, 1]
     capsys.readouterr()
     rc, out, err = run_main([str(tmp_path), "--format", "json", "--out", str(tmp_path / "o")],
@@ -342,21 +342,21 @@ def test_old_and_new_sweep_layouts(tmp_path, monkeypatch) -> None:
         for t in range(2):
             (d / f"trial_{t:03d}.mcap").write_text(json.dumps(
                 trial("ssr_ccd", "stack", [1, 2, 3, 4] if s == 0 else [1, 2], s == 0, t)))
-    assert {r["policy_seed"] for r in io.load_runs_dir(old)} == {0}
-    rows = io.load_runs_dir(new)
+    assert {r["policy_seed"] for r in loading.load_runs_dir(old)} == {0}
+    rows = loading.load_runs_dir(new)
     assert sorted((r["policy_seed"], r["trial"]) for r in rows) == [(0, 0), (0, 1), (1, 0), (1, 1)]
     assert rows[0]["path"] == "ssr_ccd/stack/s0/trial_000.mcap"
-    t2 = tables.build_table2(io.load_trials([new]))
+    t2 = tables.build_table2(loading.load_trials([new]))
     assert (t2.loc[0, "seeds"], t2.loc[0, "trials"], t2.loc[0, "success_rate"]) == (2, 4, 0.5)
     assert t2.loc[0, "seed_values"]["1"]["success_rate"] == 0.0
-    with pytest.raises(io.TrialDataError, match="policy_seed"):  # seed 0 twice: same trial key
-        io.load_trials([old, new])
+    with pytest.raises(loading.TrialDataError, match="policy_seed"):  # seed 0 twice: same trial key
+        loading.load_trials([old, new])
     # An index without paths matches records by (method, fold, policy_seed, trial).
     write_index(new, [dict(r, policy_seed=r["policy_seed"]) | {"path": None} for r in rows])
     calls.clear()
-    assert len(io.load_runs_dir(new)) == 4 and calls == []
+    assert len(loading.load_runs_dir(new)) == 4 and calls == []
     write_index(new, [dict(r, policy_seed=0) | {"path": None} for r in rows[:2]])
-    assert len(io.load_runs_dir(new)) == 4 and len(calls) == 4  # s1 missing: rebuilt
+    assert len(loading.load_runs_dir(new)) == 4 and len(calls) == 4  # s1 missing: rebuilt
 
 
 def test_damaged_recovered_and_duplicated_records(tmp_path, monkeypatch) -> None:
@@ -367,13 +367,13 @@ def test_damaged_recovered_and_duplicated_records(tmp_path, monkeypatch) -> None
     (d / "trial_000.recovered.mcap").write_text(json.dumps(rows[0]))  # `record recover` output
     (tmp_path / ".damaged").mkdir()
     (tmp_path / ".damaged" / "trial_001.mcap").write_text("garbage")  # moved aside by a resume
-    assert sorted(r["trial"] for r in io.load_runs_dir(tmp_path)) == [0, 1]
+    assert sorted(r["trial"] for r in loading.load_runs_dir(tmp_path)) == [0, 1]
     assert sorted(calls) == ["trial_000.mcap", "trial_001.mcap"]
     # An index holding one record twice (a redone trial appended again) is rebuilt, not refused.
     paths = [f"ssr_ccd/stack/trial_{i:03d}.mcap" for i in (0, 1, 1)]
     write_index(tmp_path, [dict(rows[min(i, 1)], path=p) for i, p in enumerate(paths)])
     calls.clear()
-    assert len(io.load_runs_dir(tmp_path)) == 2 and len(calls) == 2
+    assert len(loading.load_runs_dir(tmp_path)) == 2 and len(calls) == 2
 
 
 def test_seed_bootstrap_on_a_hand_built_table() -> None:
@@ -434,12 +434,12 @@ def test_mcnemar_warns_about_trials_left_unpaired() -> None:
     a = seeded_rows({0: [True, True, False], 1: [True, False, False]}, "ssr_ccd")
     a += [dict(r, env="shifted") for r in seeded_rows({0: [True, False]}, "ssr_ccd")]
     b = seeded_rows({0: [False, True, False]}, "ssr_l2cd")
-    with pytest.warns(io.AnalysisWarning, match=r"ssr_ccd vs ssr_l2cd: 3 of 6 ssr_ccd trials and 0 of "
+    with pytest.warns(loading.AnalysisWarning, match=r"ssr_ccd vs ssr_l2cd: 3 of 6 ssr_ccd trials and 0 of "
                       r"3 ssr_l2cd trials .*no partner"):
         cmp = tables.paired_comparisons(pd.DataFrame(a + b))
     assert cmp[cmp.task == "stack"].iloc[0].pairs == 3
     with warnings.catch_warnings():
-        warnings.simplefilter("error", io.AnalysisWarning)  # fully paired: silent
+        warnings.simplefilter("error", loading.AnalysisWarning)  # fully paired: silent
         tables.paired_comparisons(pd.DataFrame(a[:6] + seeded_rows({0: [False] * 3, 1: [True] * 3},
                                                                     "ssr_l2cd")))
 
@@ -477,6 +477,47 @@ def test_csv_is_one_tidy_table_that_round_trips_through_pandas(tmp_path, capsys)
     run_main([str(runs), "--format", "csv", "--out", str(tmp_path / "out")], capsys)
     assert sorted(os.listdir(tmp_path / "out")) == ["figure6.png", "profiles.png", "tables.csv"]
     assert (tmp_path / "out" / "tables.csv").read_text() == out
+
+
+def _decisive_terms(trials, task: str) -> metrics.Terms:
+    """Per trial: (pair decisions without a tie, pair decisions)."""
+    pairs = np.asarray(trials["pair_decisions"], dtype=float)
+    return pairs - np.asarray(trials["tied_decisions"], dtype=float), pairs
+
+
+def test_a_metric_defined_here_is_computed_and_rendered(tmp_path, monkeypatch, capsys) -> None:
+    # A new metric is one Metric in the registry: nothing in analysis/ names it, yet every table,
+    # the JSON, the CSV, the markdown and Figure 6 carry it (default interval: the bootstrap).
+    decisive = metrics.Metric("decisive", "Decisive", _decisive_terms, short="Untied")
+    monkeypatch.setitem(metrics.METRICS, decisive.name, decisive)
+    rows = sim_rows()
+    for r in rows:
+        r.update(pair_decisions=r["n_actions"], tied_decisions=r["trial"])
+    runs = tmp_path / "runs"
+    write_index(runs, rows)
+    rc, out, _ = run_main([str(runs), "--format", "json", "--out", str(tmp_path / "out")], capsys)
+    assert rc == 0 and (tmp_path / "out" / "figure6.png").stat().st_size > 0
+    doc = json.loads(out)
+    cell = {(r["method"], r["task"]): r for r in doc["table2"]}[("ssr_ccd", "stack")]
+    # trials of 6, 6 and 7 actions with 0, 1 and 2 ties: (6 + 5 + 5) / (6 + 6 + 7)
+    assert cell["decisive"] == pytest.approx(16 / 19) == cell["seed_values"]["0"]["decisive"]
+    assert cell["decisive_ci_low"] <= cell["decisive"] <= cell["decisive_ci_high"]
+    assert cell["seed_sd"]["decisive"] is None  # one seed
+    average = {r["method"]: r for r in doc["table4"]}["ssr_ccd"]
+    assert average["decisive"] == pytest.approx((16 / 19 + 16 / 19) / 2)  # unstack: the same trials
+    rc, md, _ = run_main([str(runs), "--format", "markdown"], capsys)
+    table2 = md.split("# Table 4")[0]
+    assert "| Decisive " in table2 and f"{16 / 19:.2f} [" in table2
+    rc, csv, _ = run_main([str(runs), "--format", "csv"], capsys)
+    long = pd.read_csv(StringIO(csv))
+    got = long[(long.table == "table2") & (long.method == "ssr_ccd") & (long.fold == "stack")
+               & (long.metric == "decisive")]
+    assert got.value.tolist() == pytest.approx([16 / 19] * 2)  # the cell and its seed 0
+    assert got.ci_low.notna().sum() == 1
+    fig = figure.figure6(tables.build_table4(pd.DataFrame(rows)))
+    assert [t.get_text() for t in fig.axes[0].get_xticklabels()][-1] == "Untied"
+    with pytest.raises(ValueError, match="registered already"):
+        metrics.register(decisive)
 
 
 def tex_engine() -> list[str] | None:

@@ -13,13 +13,14 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import run_cli  # tests/ is on sys.path (rootdir import mode)
 from ssr.core.checkpoints import CheckpointError, load_checkpoint
 from ssr.core.config import load_profile
 from ssr.core.types import Action, Observation
 from ssr.core.geometry import pixel_to_world, resolution
 from ssr.methods.transporter.agent import TransporterPolicy, build_transporter
 from ssr.methods.transporter.network import TransporterModel, preprocess
-from ssr.methods.transporter.train import TransporterTrainError, main, samples_from_demos, train
+from ssr.methods.transporter.train import TransporterTrainError, samples_from_demos, train, train_fold
 
 torch.set_num_threads(1)
 PX = 32
@@ -180,13 +181,50 @@ def test_bad_demos_are_refused():
         samples_from_demos([synthetic_demo()], 64, 4)
 
 
-def test_cli_errors_list_valid_names():
-    with pytest.raises(ValueError, match="valid: stack, row, unstack, vertical_square"):
-        main(["fold=pyramid"])
-    with pytest.raises(ValueError, match="valid: cpu, paper, smoke"):
-        main(["fold=row", "profile=laptop"])
-    with pytest.raises(TransporterTrainError, match="keys: fold, profile, steps"):
-        main(["fold=row", "stepz=3"])
+def compose(*overrides):
+    from hydra import compose as hydra_compose, initialize_config_dir
+
+    from ssr.core.config import CONF_DIR
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return hydra_compose("train_transporter", overrides=list(overrides))
+
+
+@pytest.mark.parametrize("argv,want", [
+    (["fold=pyramid"], "error: unknown fold 'pyramid'; valid: stack, row, unstack, vertical_square, all"),
+    (["profile=laptop"], "error: unknown profile 'laptop'; valid: cpu, paper, smoke"),
+    (["stepz=3"], "Key 'stepz' not in 'TransporterTrainCfg'"),
+])
+def test_cli_errors_are_one_line_naming_the_valid_choices(argv, want, capsys):
+    from ssr.harness.sweeper import check_command_line
+    from ssr.train_transporter import APP
+
+    with pytest.raises(SystemExit) as e:
+        check_command_line(argv, APP)
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and want in err and "\n" not in err, err
+
+
+@pytest.mark.slow
+def test_cli_errors_from_the_command_line():
+    proc = run_cli("-m", "baselines.transporter.train", "fold=pyramid", timeout=300)
+    assert proc.returncode == 2 and proc.stderr.strip().splitlines()[-1] == \
+        "error: unknown fold 'pyramid'; valid: stack, row, unstack, vertical_square, all", proc.stderr
+    proc = run_cli("-m", "baselines.transporter.train", "fold=row", "steps=-2", timeout=300)
+    assert proc.returncode == 2 and "steps=-2: must be >= 0" in proc.stderr, proc.stderr
+
+
+def test_job_checks(tmp_path):
+    from ssr.harness.sweeper import BadInput
+    from ssr.train_transporter import resolve
+
+    dirs = [f"run_dir={tmp_path}/r", f"checkpoint_dir={tmp_path}/c"]
+    assert resolve(compose("fold=row", "profile=smoke", *dirs)).fold == "row"
+    for bad, want in (("fold=all", "fold=all reached a job"), ("seed=-1", "seed=-1: training seeds are >= 0"),
+                      ("n_demos=0", "n_demos=0: need at least 1")):
+        with pytest.raises(BadInput, match=want):
+            resolve(compose("fold=row", "profile=smoke", *dirs, bad) if bad != "fold=all" else
+                    compose(bad, "profile=smoke", *dirs))
 
 
 @pytest.fixture
@@ -194,7 +232,7 @@ def fake_demo_module(monkeypatch):
     """ssr.records.demos stand-in: load_demos(task, profile_name, n) -> n synthetic demos of that task."""
     calls = []
 
-    def load_demos(task, profile_name, n):
+    def load_demos(task, profile_name, n, root=None):
         calls.append((task, profile_name, n))
         return [synthetic_demo(seed=900 + i, task=task) for i in range(n)]
 
@@ -204,13 +242,14 @@ def fake_demo_module(monkeypatch):
 
 
 def test_cli_trains_resumes_and_writes_the_checkpoint(tmp_path, fake_demo_module):
-    res = main(["fold=row", "profile=smoke", "steps=2"], root=tmp_path)
+    dirs = dict(run_root=tmp_path / "runs" / "transporter", checkpoint_root=tmp_path / "checkpoints")
+    res = train_fold("row", load_profile("smoke"), steps=2, **dirs)
     assert fake_demo_module == [("row", "smoke", 2)]
     ckpt = tmp_path / "checkpoints" / "smoke" / "transporter-row-s0.pt"
     _, side = load_checkpoint(ckpt)
     assert res.steps == 2 and side["train_steps"] == 2 and side["annotated_actions"] == 12 and side["tasks"] == ["row"]
     assert (tmp_path / "runs" / "transporter" / "smoke" / "row" / "s0" / "resume.pt").exists()
-    assert main(["fold=row", "profile=smoke", "steps=3"], root=tmp_path).steps == 3
+    assert train_fold("row", load_profile("smoke"), steps=3, **dirs).steps == 3
     assert load_checkpoint(ckpt)[1]["train_steps"] == 3
 
 
@@ -218,7 +257,8 @@ def test_cli_sigterm_saves_the_resume_state(tmp_path, fake_demo_module):
     timer = threading.Timer(2.5, os.kill, (os.getpid(), signal.SIGTERM))  # after the model is built, even on a loaded machine
     timer.start()
     try:
-        res = main(["fold=stack", "profile=smoke", "steps=100000"], root=tmp_path)
+        res = train_fold("stack", load_profile("smoke"), steps=100000, run_root=tmp_path / "runs" / "transporter",
+                         checkpoint_root=tmp_path / "checkpoints")
     finally:
         timer.cancel()
     assert not res.completed and 0 < res.steps < 100000

@@ -2,10 +2,11 @@
 import numpy as np
 import pytest
 
-from ssr.core.config import load_env, load_profile
+from ssr.core.config import TASKS, load_env, load_profile
 from ssr.core.types import Action
-from ssr.world.demonstrator import VARIANTS, Oracle
+from ssr.world.demonstrator import SCRIPTS, Oracle
 from ssr.world.env import BlockWorld
+from ssr.world.tasks import TASK_SPECS
 from ssr.core.geometry import face_yaw, nearest_rotation, pixel_to_world, world_to_pixel
 
 
@@ -134,14 +135,19 @@ def test_determinism_same_seed_same_scene_and_outcome(cpu):
     assert not np.allclose(other.block_poses(), p1)
 
 
+def test_every_task_has_a_demonstrator_script():
+    assert set(SCRIPTS) == set(TASKS)
+
+
 @pytest.mark.slow   # ~5 s a task
-@pytest.mark.parametrize("task", ["stack", "row", "unstack", "vertical_square"])
+@pytest.mark.parametrize("task", TASKS)
 def test_oracle_solves_every_task(task, cpu):
     world = BlockWorld(task, cpu)
     wins = 0
     for seed in range(3):
         obs = world.reset(1000 + seed)
-        oracle = Oracle(world, VARIANTS[task][seed % len(VARIANTS[task])], seed)
+        variants = TASK_SPECS[task].variants
+        oracle = Oracle(world, variants[seed % len(variants)], seed)
         res = None
         while res is None or not res.done:
             res = world.step(oracle.act(obs))

@@ -1,5 +1,5 @@
-"""``python -m baselines.transporter.train fold=<task> ...``: TransporterNet training (``ssr.methods.transporter.train``)."""
-from ssr.methods.transporter.train import cli
-
+"""``python -m baselines.transporter.train fold=<task|all> ...``: TransporterNet training (``ssr.train_transporter``)."""
 if __name__ == "__main__":
+    from ssr.train_transporter import cli
+
     cli()

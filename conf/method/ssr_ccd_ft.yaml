@@ -1,4 +1,4 @@
-# SSR-CCD with fine-tuned embedding functions (the authors' later variant, good_robot.md §6):
+# SSR-CCD with fine-tuned embedding functions (the authors' later variant, docs/original_protocol.md §6):
 # each of the other three tasks' SPOT-Q policies fine-tuned 333 steps on this fold's N demos by
 #   python -m ssr.finetune fold=<fold> profile=<profile> seed=<policy_seed>
 # Table 4 counts the 3 x 333 fine-tuning steps as train_steps and the demos' 12 actions.
@@ -6,6 +6,6 @@ name: ssr_ccd_ft
 options:
   finetune: all                # all: trunk + head fine-tuned (the original); head: the train=head ablation
   checkpoint_dir: null         # where the fine-tuned checkpoints are (default: the repo's checkpoints/)
-  ccd_reference: demo_action   # paper; "test_match" is the original code's variant (good_robot.md §6)
+  ccd_reference: demo_action   # paper; "test_match" is the original code's variant (docs/original_protocol.md §6)
   smooth_sigma_px: 0.0         # >0: Gaussian smoothing of the distance maps (the original used 3 px at 2 mm)
   cache_dir: null              # optional on-disk cache of demo ASEs

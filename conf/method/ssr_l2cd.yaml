@@ -2,7 +2,7 @@
 # Embedding functions: the SPOT-Q policies of the other three tasks; demos: the fold's N demos.
 name: ssr_l2cd
 options:
-  ccd_reference: demo_action   # paper; "test_match" is the original code's variant (good_robot.md §6)
+  ccd_reference: demo_action   # paper; "test_match" is the original code's variant (docs/original_protocol.md §6)
   smooth_sigma_px: 0.0         # >0: Gaussian smoothing of the distance maps (the original used 3 px at 2 mm)
   cache_dir: null              # optional on-disk cache of demo ASEs
   masks: true                  # the test task's SPOT-Q masks on live and demo maps (original code); false = ablation

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from ssr.core.config import TASKS, load_profile
+from ssr.core.geometry import resolution
 
 
 # The KEY=VALUE options each benchmark takes (ssr.bench.ab passes each benchmark only its own).
@@ -36,8 +37,9 @@ def bench_world(profile_name: str = "cpu", trials: int = 50, seed: int = 0) -> d
     from tqdm import tqdm
 
     from ssr.methods.scripted import RandomPolicy
-    from ssr.world.demonstrator import VARIANTS, Oracle
+    from ssr.world.demonstrator import Oracle
     from ssr.world.env import BlockWorld
+    from ssr.world.tasks import TASK_SPECS
 
     profile = load_profile(profile_name)
     out: dict = {"profile": profile_name, "trials": trials, "seed": seed, "oracle": {}}
@@ -45,9 +47,10 @@ def bench_world(profile_name: str = "cpu", trials: int = 50, seed: int = 0) -> d
     for task in TASKS:
         world = BlockWorld(task, profile)
         wins, acts = [], []
+        variants = TASK_SPECS[task].variants
         for k in tqdm(range(trials), desc=f"oracle {task}", leave=False):
             obs = world.reset(seed + k)
-            oracle = Oracle(world, VARIANTS[task][k % len(VARIANTS[task])], seed + k)
+            oracle = Oracle(world, variants[k % len(variants)], seed + k)
             t0, c0 = time.perf_counter(), time.process_time()
             while True:
                 res = world.step(oracle.act(obs))
@@ -107,7 +110,7 @@ def _synthetic_ssr_inputs(profile, n_embedders: int = 3, n_demos: int = 2):
             self.depth = np.zeros((px, px, 3), np.float32)
             for _ in range(4):   # four 5 cm "blocks", so that the masks allow something
                 r, c = rng.integers(px // 8, px - px // 8, size=2)
-                k = max(1, int(0.05 / (0.448 / px)) // 2)
+                k = max(1, int(0.05 / resolution(px)) // 2)
                 self.depth[r - k:r + k, c - k:c + k] = 0.05
             self.action = Action(primitive, int(rng.integers(R)), int(rng.integers(px)), int(rng.integers(px)))
             self.progress_before = 2
@@ -133,7 +136,7 @@ def bench_ssr(profile_name: str = "cpu", repeats: int = 5, px: int | None = None
     demo frames (no checkpoints needed). exact: the full float64 distance maps (the reference)."""
     from ssr.methods.see_spot_run.policy import SSRPolicy
     from ssr.core.types import Observation
-    from ssr.world.tasks import TASK_INFO
+    from ssr.world.tasks import TASK_SPECS
 
     overrides = {k: v for k, v in (("heightmap_px", px), ("n_rotations", rotations)) if v is not None}
     profile = load_profile(profile_name, {"world": overrides} if overrides else None)
@@ -148,7 +151,7 @@ def bench_ssr(profile_name: str = "cpu", repeats: int = 5, px: int | None = None
         demos = load_demos(fold, profile_name, profile.eval.n_demos)
     obs_step = demos[0].step_at(2, "place")
     obs = Observation(obs_step.color, obs_step.depth, 2, True)
-    kw = dict(mode="ccd", place_dilation_m=TASK_INFO[fold].place_dilation_m,
+    kw = dict(mode="ccd", place_dilation_m=TASK_SPECS[fold].place_dilation_m,
               n_rotations=profile.world.n_rotations, px=profile.world.heightmap_px, exact=exact)
     cached, literal = SSRPolicy(embedders, demos, **kw), SSRPolicy(embedders, demos, literal=True, **kw)
     cached.act(obs)  # fills the cache, as the first step of a trial does

@@ -9,7 +9,12 @@ from typing import Optional
 from omegaconf import OmegaConf
 
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+# The task names. Seeds derive from a task's index here (test, demo, training and validation
+# scenes), so a new task goes at the end. Each has a ssr.world.tasks.TaskSpec.
 TASKS = ("stack", "row", "unstack", "vertical_square")
+# The same names in the original code's order, which is the order of SSR's embedding functions
+# (ssr.methods.other_tasks); a new task goes at the end of both.
+ORIGINAL_TASK_ORDER = ("row", "stack", "unstack", "vertical_square")
 
 
 @dataclass

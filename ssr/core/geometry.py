@@ -1,6 +1,6 @@
 """The one place that maps heightmap pixels, rotation indices and world coordinates.
 
-World frame (DESIGN.md contract): metres, table top at z = 0, z up, the workspace is
+World frame (docs/architecture.md): metres, table top at z = 0, z up, the workspace is
 x, y in [-0.224, 0.224]. Heightmap row indexes world y and column indexes world x,
 both increasing with the coordinate; pixel (row, col) covers the square whose centre is
 ``(x, y) = (X_MIN + (col + 0.5) * res, Y_MIN + (row + 0.5) * res)`` with ``res = SIDE_M / px``.

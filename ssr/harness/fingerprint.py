@@ -1,4 +1,4 @@
-"""Trial fingerprints: one sha256 over everything that decides a trial (DESIGN.md "Records").
+"""Trial fingerprints: one sha256 over everything that decides a trial (docs/architecture.md, "Records").
 
 The *inputs* of a trial are a JSON-able dict:
 

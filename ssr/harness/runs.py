@@ -2,8 +2,7 @@
 
 Layout::
 
-    OUT/<method>/<fold>/s<policy_seed>/trial_NNN.mcap         nominal sim
-    OUT/<method>/<fold>/s<policy_seed>/<env>/trial_NNN.mcap   other envs
+    OUT/<method>/<fold>/s<policy_seed>/[<env>/]trial_NNN.mcap   the records (ssr.records.RunLayout)
     OUT/index.jsonl        one JSON row per record: its summary (``path`` relative to OUT)
     OUT/.damaged/          records that failed validation, moved aside (never read by the tables)
     OUT/.lock              the folder lock (ssr.harness.claims); ``*.mcap.claim``: per-trial claims
@@ -23,18 +22,17 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Mapping, Optional
 
 from ssr.harness.claims import folder_lock
-from ssr.records import RecordError, read_trial_summary, to_jsonable, validate_trial
+from ssr.records import RecordError, RunLayout, read_trial_summary, to_jsonable, validate_trial
 
 INDEX = "index.jsonl"
 DAMAGED = ".damaged"
-RECORD_RE = re.compile(r"^trial_\d+\.mcap$")
+record_files = RunLayout.find   # every record in OUT (sorted), per RunLayout.is_record
 
 
 @dataclass
@@ -45,18 +43,6 @@ class RecordState:
     kind: str
     summary: Optional[dict] = None
     detail: str = ""
-
-
-def is_record(path: Path, out: Path) -> bool:
-    """A trial record of the sweep folder ``out``: ``trial_<digits>.mcap``, no hidden folder between."""
-    rel = path.relative_to(out)
-    return bool(RECORD_RE.match(rel.name)) and not any(p.startswith(".") for p in rel.parts[:-1])
-
-
-def record_files(out: str | os.PathLike) -> list[Path]:
-    """Every record in ``out`` (sorted), per :func:`is_record`."""
-    out = Path(out)
-    return sorted(p for p in out.rglob("trial_*.mcap") if is_record(p, out) and not p.is_dir())
 
 
 def inspect(path: Path, expect: Mapping[str, object], fingerprint: str) -> RecordState:

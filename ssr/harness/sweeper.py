@@ -70,6 +70,9 @@ class App:
     normalize(job) -> (job, note or None): rewrites one job's overrides before repeated jobs are
       dropped (the sweep runs methods without learned parts at policy_seed=0 only); each distinct
       note is printed once.
+    check_overrides(overrides): raises :class:`BadInput` for overrides the app explains better than
+      Hydra's composition error would (the sweep: a ``method.options`` key the method lacks, with
+      the valid keys); run before composing, on the command line and on every job.
     """
 
     prog: str
@@ -82,6 +85,7 @@ class App:
     interrupted: Callable[[Sequence[Any], float], str]
     script: Optional[str] = None
     normalize: Optional[Callable[[list[str]], tuple[list[str], Optional[str]]]] = None
+    check_overrides: Optional[Callable[[Sequence[str]], None]] = None
 
 
 def load_app(spec: Optional[str]) -> App:
@@ -115,6 +119,15 @@ def choices(group: str) -> list[str]:
 
         return [m for m in METHODS if m in names]
     return names
+
+
+def default_choice(config_name: str, group: str) -> Optional[str]:
+    """The option of ``group`` that the primary config ``conf/<config_name>.yaml`` picks when the
+    command line names none."""
+    for entry in OmegaConf.load(CONF_DIR / f"{config_name}.yaml").get("defaults", []):
+        if isinstance(entry, DictConfig) and group in entry:
+            return str(entry[group])
+    return None
 
 
 def _takes_all(group: str) -> bool:
@@ -191,6 +204,11 @@ def check_command_line(argv: Sequence[str], app: App) -> None:
     for o in overrides:
         if _is_choice(o, app.groups):
             group_values(o, app.expands)
+    if app.check_overrides is not None:
+        try:
+            app.check_overrides(list(args.overrides))
+        except BadInput as e:
+            fail(str(e))
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
     from hydra.types import RunMode
@@ -301,6 +319,8 @@ def _check_jobs(sweeper: Any, app: App, jobs: Sequence[Sequence[str]]) -> list:
     problems, checked = {}, []
     for overrides in jobs:
         try:
+            if app.check_overrides is not None:
+                app.check_overrides(list(overrides))
             cfg = sweeper.hydra_context.config_loader.load_sweep_config(sweeper.config, list(overrides))
             checked.append(app.check(cfg))
         except BadInput as e:

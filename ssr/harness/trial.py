@@ -13,7 +13,8 @@ from pathlib import Path
 
 from ssr.core.config import TASKS, EnvCfg, Profile
 from ssr.harness.quiet import pybullet_quiet, sigint_deferred
-from ssr.records import TrialWriter
+from ssr.methods.protocol import Policy
+from ssr.records import RunLayout, TrialRow, TrialWriter
 
 with pybullet_quiet():  # pybullet's import banner
     from ssr.world import tasks
@@ -35,45 +36,23 @@ def trial_seed(profile: Profile, fold: str, trial: int) -> int:
 
 
 def trial_path(out: str | Path, method: str, fold: str, trial: int, env: str = "sim", policy_seed: int = 0) -> Path:
-    """OUT/<method>/<fold>/s<policy_seed>/trial_NNN.mcap for the nominal sim; other envs get their
-    own folder below (OUT/<method>/<fold>/s<k>/<env>/...), so a shifted run never overwrites a
-    nominal one and seeds never mix."""
-    base = Path(out) / method / fold / f"s{int(policy_seed)}"
-    return (base if env == "sim" else base / env) / f"trial_{int(trial):03d}.mcap"
-
-
-def demo_hashes(policy) -> dict[str, str]:
-    """sha256 of every demo file a policy holds (``ssr.records.demos.Demo.sha256``), as ``demo-<task>-<i>``."""
-    return {f"demo-{d.task}-{i}": d.sha256 for i, d in enumerate(getattr(policy, "demos", None) or [])
-            if getattr(d, "sha256", None)}
-
-
-def checkpoint_hashes(policy) -> dict[str, str]:
-    """sha256 of every checkpoint a policy uses, by name (for the record's provenance)."""
-    out = {}
-    for emb in getattr(policy, "embedders", []) or []:
-        out[f"spotq-{emb.name}"] = emb.sha256
-    emb = getattr(policy, "embedder", None)
-    if emb is not None:
-        out[f"spotq-{emb.name}"] = emb.sha256
-    side = getattr(policy, "sidecar", None)
-    if isinstance(side, dict) and side.get("sha256"):
-        out[getattr(policy, "name", "model")] = side["sha256"]
-    return out
+    """OUT/<method>/<fold>/s<policy_seed>/[<env>/]trial_NNN.mcap: :class:`ssr.records.RunLayout`."""
+    return RunLayout(method, fold, policy_seed, env, trial).path(out)
 
 
 def had_reversal(task: str, progress: list[int]) -> bool:
     """Any drop of progress from one reading to the next, the initial one included (a trial may
-    start above progress 1, and a first action that undoes it is a reversal); analysis/io derives
+    start above progress 1, and a first action that undoes it is a reversal); analysis/loading.py derives
     the same from progress_seq and initial_progress. For unstack a drop is a block put back on the
     tower (a topple is a rise); its recovery is undefined anyway (analysis.metrics.NO_RECOVERY_TASKS)."""
     return any(tasks.is_reversal(a, b) for a, b in zip(progress[:-1], progress[1:]))
 
 
-def run_trial(method: str, policy, fold: str, trial: int, profile: Profile, env_cfg: EnvCfg,
+def run_trial(method: str, policy: Policy, fold: str, trial: int, profile: Profile, env_cfg: EnvCfg,
               path: str | Path, config: dict | None = None, *, policy_seed: int = 0,
               fingerprint: dict | None = None) -> dict:
-    """Run ``policy`` on fold ``fold``'s trial ``trial`` and write ``path``; returns the summary row.
+    """Run ``policy`` on fold ``fold``'s trial ``trial`` and write ``path``; returns the summary row
+    (a :class:`ssr.records.TrialRow` as a dict).
 
     fingerprint: ``{"sha256": hex, "inputs": dict}`` (``ssr.harness.fingerprint``), stored as the record's
     ``fingerprint`` metadata and as ``fingerprint`` in the summary."""
@@ -89,7 +68,7 @@ def run_trial(method: str, policy, fold: str, trial: int, profile: Profile, env_
                           "seed": seed, "policy_seed": int(policy_seed), "profile": profile.name,
                           "initial_poses": world.block_poses().tolist(), "redraws": world.redraws},
                 "config": config or {"profile": asdict(profile), "env": asdict(env_cfg)},
-                "provenance": {"checkpoints": checkpoint_hashes(policy), "demos": demo_hashes(policy),
+                "provenance": {"checkpoints": dict(policy.checkpoint_hashes), "demos": dict(policy.demo_hashes),
                                "torch_threads": torch.get_num_threads() if torch else None}}
         if fingerprint is not None:
             meta["fingerprint"] = fingerprint
@@ -122,17 +101,17 @@ def run_trial(method: str, policy, fold: str, trial: int, profile: Profile, env_
             rec.log_observation(step, obs.color, obs.height)
             rec.log_scene(step, scene_boxes(world.scene))
             seq = progress[1:]
-            summary = {"method": method, "fold": fold, "task": fold, "env": env_cfg.name, "trial": int(trial),
-                       "seed": seed, "policy_seed": int(policy_seed), "success": bool(res.success), "n_actions": world.n_actions,
-                       "ideal_actions": tasks.TASK_INFO[fold].ideal_actions, "max_progress": int(max(progress)),
-                       "progress_seq": seq, "had_reversal": had_reversal(fold, progress),
-                       "train_steps": int(getattr(policy, "train_steps", 0)),
-                       "annotated_actions": int(getattr(policy, "annotated_actions", 0)),
-                       "initial_progress": progress[0], "end_reason": res.end_reason,
-                       "redraws": world.redraws, "tied_decisions": tied, "pair_decisions": decided,
-                       "profile": profile.name, "wall_s": time.perf_counter() - t_start,
-                       "path": trial_path("", method, fold, trial, env_cfg.name, policy_seed).as_posix(),
-                       "fingerprint": (fingerprint or {}).get("sha256")}
+            summary = TrialRow(method=method, fold=fold, task=fold, env=env_cfg.name, trial=int(trial),
+                               seed=seed, policy_seed=int(policy_seed), success=bool(res.success), n_actions=world.n_actions,
+                               ideal_actions=tasks.TASK_SPECS[fold].ideal_actions, max_progress=int(max(progress)),
+                               progress_seq=seq, had_reversal=had_reversal(fold, progress),
+                               train_steps=int(policy.train_steps),
+                               annotated_actions=int(policy.annotated_actions),
+                               initial_progress=progress[0], end_reason=res.end_reason,
+                               redraws=world.redraws, tied_decisions=tied, pair_decisions=decided,
+                               profile=profile.name, wall_s=time.perf_counter() - t_start,
+                               path=RunLayout(method, fold, policy_seed, env_cfg.name, trial).rel.as_posix(),
+                               fingerprint=(fingerprint or {}).get("sha256")).to_dict()
             rec.log_summary(summary)
         return summary
     finally:

@@ -5,15 +5,30 @@ import numpy as np
 
 from ssr.core.config import Profile
 from ssr.core.types import Action, Observation
-from ssr.world.demonstrator import VARIANTS, Oracle
+from ssr.world.demonstrator import Oracle
+from ssr.world.tasks import TASK_SPECS
 
 
-class OraclePolicy:
+class _Scripted:
+    """What the harness reads from a policy without learned parts (``ssr.methods.protocol.Policy``):
+    no training, no annotated actions, no checkpoint or demo files."""
+
+    train_steps = 0
+    annotated_actions = 0
+
+    @property
+    def checkpoint_hashes(self) -> dict[str, str]:
+        return {}
+
+    @property
+    def demo_hashes(self) -> dict[str, str]:
+        return {}
+
+
+class OraclePolicy(_Scripted):
     """The scripted demonstrator as a method. Needs ``trial_info["world"]`` (the BlockWorld)."""
 
     method = "oracle"
-    train_steps = 0
-    annotated_actions = 0
 
     def __init__(self, task: str):
         self.task = task
@@ -24,7 +39,7 @@ class OraclePolicy:
         if world is None:
             raise ValueError("the oracle is privileged: reset() needs trial_info['world'] (the BlockWorld)")
         seed = int(trial_info.get("seed", 0))
-        variants = VARIANTS[self.task]
+        variants = TASK_SPECS[self.task].variants
         self.oracle = Oracle(world, variants[seed % len(variants)], seed)
 
     def act(self, obs: Observation) -> tuple[Action, dict]:
@@ -33,12 +48,10 @@ class OraclePolicy:
                         "points": [{"px": [action.row, action.col], "label": "oracle", "score": 1.0}]}
 
 
-class RandomPolicy:
+class RandomPolicy(_Scripted):
     """Uniformly random (rot, row, col) for the primitive the world expects; seeded per trial."""
 
     method = "random"
-    train_steps = 0
-    annotated_actions = 0
 
     def __init__(self, profile: Profile, seed: int = 0):
         self.R, self.px = profile.world.n_rotations, profile.world.heightmap_px

@@ -3,10 +3,10 @@
     python -m ssr.view PATH [PATH ...] [--method M] [--fold F] [--env E] [--seed K] [--trial N]
                        [--failed | --succeeded] [--save OUT.rrd | --video OUT.mp4|DIR | --png OUT.png --step K]
 
-PATH: trial ``.mcap`` records or folders searched recursively for them (a sweep's
-``OUT/<method>/<fold>/trial_NNN.mcap``, ``OUT/<method>/<fold>/s<k>/trial_NNN.mcap``, ...). The
-filters keep the matching trials (``--seed``: the policy seed, from a ``s<k>`` folder or a
-``policy_seed`` field; ``--failed``: not successful, unfinished trials included). Without
+PATH: trial ``.mcap`` records or folders searched recursively for them (a sweep's ``OUT``, laid
+out as :class:`ssr.records.RunLayout` says, or any folder of records). The filters keep the
+matching trials (``--seed``: the policy seed, from a ``s<k>`` folder or a ``policy_seed`` field;
+``--failed``: not successful, unfinished trials included). Without
 ``--save``/``--video`` a viewer is spawned; ``--save`` writes an .rrd headless; ``--video`` writes
 an mp4 per trial and ``--png`` one step's frame of one trial (:mod:`ssr.viz.video`). A missing path,
 a non-MCAP file or no match is one line on stderr and exit status 2.
@@ -48,18 +48,13 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ssr import records as record
+from ssr.core.geometry import resolution
+from ssr.viz.palette import (A_D_RGB, ACTION_RGB, CHOSEN_RGB, FRAME_RGB, MATCH_RGB, NORMAL_RGB, POINTS_RGB,
+                             REMATCH_RGB)
 from ssr.viz.fig5 import Layout, PairMarks, action_jaw, decision_marks, steps, world_value
-from ssr.records import RecordError, TrialRecord, read_trial, read_trial_summary, to_jsonable
+from ssr.records import NOMINAL_ENV, RecordError, RunLayout, TrialRecord, read_trial, read_trial_summary, to_jsonable
 
 APP_ID = "ssr_view"
-MATCH_RGB = {True: (60, 200, 90), False: (255, 200, 0)}      # a_d -> a_l: chosen green, others yellow
-REMATCH_RGB = {True: (70, 150, 255), False: (255, 90, 200)}  # a_l -> a_rematch (and CCD): blue / pink
-FRAME_RGB = {True: (255, 200, 0), False: (150, 150, 150)}
-A_D_RGB = (255, 255, 255)
-ACTION_RGB = (255, 40, 40)
-CHOSEN_RGB = (255, 200, 0)
-NORMAL_RGB = (70, 150, 255)
-POINTS_RGB = (255, 60, 200)
 
 
 class ViewError(ValueError):
@@ -100,14 +95,6 @@ def find_records(paths: Sequence[str | Path]) -> list[Path]:
     return list(dict.fromkeys(out))
 
 
-def _path_seed(path: Path) -> int | None:
-    for part in reversed(path.parent.parts):
-        m = re.fullmatch(r"s(\d+)", part)
-        if m:
-            return int(m.group(1))
-    return None
-
-
 def record_info(path: Path) -> dict:
     """method, fold, env, trial, policy_seed and success (None: unfinished) of a record, from its
     summary (fast) or, for an unfinished file, its metadata."""
@@ -118,7 +105,7 @@ def record_info(path: Path) -> dict:
         info = {**rec.metadata.get("trial", {}), **(rec.summary or {})}
         info["success"] = None if rec.summary is None else rec.summary.get("success")
     if info.get("policy_seed") is None:
-        info["policy_seed"] = _path_seed(path)
+        info["policy_seed"] = RunLayout.seed_of(path)
     return info
 
 
@@ -132,7 +119,7 @@ def select(paths: Sequence[str | Path], method: str | None = None, fold: str | N
     for f in files:
         info = record_info(f)
         if info.get("env") is None:
-            info["env"] = "sim"
+            info["env"] = NOMINAL_ENV
         if any(v is not None and str(info.get(k)) != str(v) for k, v in want.items()):
             continue
         if failed is not None and (info.get("success") is not True) != failed:
@@ -166,9 +153,9 @@ def trial_prefix(trial: TrialRecord) -> str:
     """``/<method>/<fold>[/<env>][/s<k>]/trial_NNN`` from the record's metadata and path."""
     meta = {**trial.metadata.get("trial", {}), **(trial.summary or {})}
     parts = [meta.get("method") or "unknown", meta.get("fold") or meta.get("task") or "unknown"]
-    if meta.get("env") not in (None, "sim"):
+    if meta.get("env") not in (None, NOMINAL_ENV):
         parts.append(meta["env"])
-    seed = meta.get("policy_seed", _path_seed(trial.path))
+    seed = meta.get("policy_seed", RunLayout.seed_of(trial.path))
     if seed is not None:
         parts.append(f"s{seed}")
     t = meta.get("trial")
@@ -313,7 +300,7 @@ class TrialLogger:
         action = rec_step.get("action")
         for view in ("live", "height"):
             if isinstance(action, Mapping) and {"row", "col", "rot"} <= set(action):
-                length = (self.block_size_m / (0.448 / self.layout.px)) if self.block_size_m and self.layout else 6.0
+                length = (self.block_size_m / resolution(self.layout.px)) if self.block_size_m and self.layout else 6.0
                 c, jaw = action_jaw(action, self.n_rotations, length)
                 label = f"{action.get('primitive', '')} rot {action['rot']}"
                 rec.log(f"{self.p}/{view}/action/point",

@@ -22,16 +22,11 @@ import numpy as np
 from matplotlib import colormaps
 from PIL import Image, ImageDraw, ImageFont
 
+from ssr.core.geometry import resolution
+from ssr.viz.palette import A_D_RGB, ACTION_RGB, BG, DIM, FG, MATCH_RGB, POINTS_RGB, REMATCH_RGB
 from ssr.viz.fig5 import Layout, PairMarks, StepView, action_jaw, decision_marks, steps, world_value
 from ssr.records import read_trial
 
-BG = (24, 24, 28)
-FG = (235, 235, 235)
-DIM = (150, 150, 150)
-MATCH_RGB = {True: (60, 200, 90), False: (255, 200, 0)}
-REMATCH_RGB = {True: (70, 150, 255), False: (255, 90, 200)}
-ACTION_RGB = (255, 40, 40)
-POINTS_RGB = (255, 60, 200)
 PAD = 10
 
 
@@ -84,7 +79,7 @@ def _marks(d: ImageDraw.ImageDraw, m: PairMarks, origin: np.ndarray, s: float, w
         strip = m.ccd_ring if m.ccd_ring is not None else m.ccd_segment
         d.line([tuple(P(q)) for q in strip], fill=REMATCH_RGB[m.chosen], width=max(1, width - 1))
     r = max(2.0, 1.2 * width)
-    for q, c in ((m.a_d, (255, 255, 255)), (m.a_l, MATCH_RGB[m.chosen])):
+    for q, c in ((m.a_d, A_D_RGB), (m.a_l, MATCH_RGB[m.chosen])):
         x, y = P(q)
         d.ellipse([x - r, y - r, x + r, y + r], fill=c, outline=(0, 0, 0))
 
@@ -129,7 +124,7 @@ class FrameRenderer:
         self.px, self.n_pairs, self.n_rot, self.vmax, self.name = px, n_pairs, n_rotations, vmax, name
         self.s = _scale_for(px)
         self.lay = Layout.for_px(px)
-        self.jaw_px = (block_size_m or 0.05) / (0.448 / px)
+        self.jaw_px = (block_size_m or 0.05) / resolution(px)
         self.small = max(1, self.s // 2)
         P = px * self.s
         self.f_title, self.f_cap, self.f_small = _font(16), _font(14), _font(12)
@@ -163,7 +158,7 @@ class FrameRenderer:
         cap = f"Fig. 5: demo | live   {chosen.label}   {chosen.ccd_text}" if chosen else "Fig. 5: no policy-demo pairs"
         d.text((self.cols[0], cy), cap, fill=FG, font=self.f_cap)
         x = self.cols[0]
-        legend = (("o a_d", (255, 255, 255)), ("a_d -> a_l (match)", MATCH_RGB[True]),
+        legend = (("o a_d", A_D_RGB), ("a_d -> a_l (match)", MATCH_RGB[True]),
                   ("a_l -> a_rematch (rematch)", REMATCH_RGB[True]), ("CCD = |a_d - a_rematch|, ring if 0", DIM))
         for text, colour in () if chosen is None else legend:
             d.text((x, cy + 18), text, fill=colour, font=self.f_small)

@@ -3,7 +3,7 @@
 The projection covers exactly the 0.448 m workspace, so image pixel centres coincide with the
 heightmap pixel centres of :mod:`ssr.core.geometry` (checked by tests/test_world.py).
 
-TinyRenderer trap (shared/reference/ecosystem.md §A): it reads near/far out of the projection
+TinyRenderer trap (docs/library_notes.md): it reads near/far out of the projection
 matrix as if it were a perspective one (near = P[14]/(P[10]-1), far = P[14]/(P[10]+1)), and
 culls everything when ``far - near > 2``. So the eye sits 1 m above the table with near 0.01 and
 far 1.5, and depth is linearised with the perspective formula using the *extracted* planes,

@@ -1,4 +1,4 @@
-"""The original's change test (``main.py`` ``detect_changes``, ``reference/good_robot.md`` §4).
+"""The original's change test (its ``detect_changes``; ``docs/original_protocol.md`` §7).
 
 An action "changed" the scene when more than 300 of 224 x 224 heightmap pixels changed height by
 between 0.01 and 0.3 m (kept as the same fraction of the map at other resolutions), or when it

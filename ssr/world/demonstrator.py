@@ -6,42 +6,48 @@ A block that misses its target is simply grasped again; if the plan's anchor is 
 plan is rebuilt. It acts only through the world's grasp and place primitives, so physics can
 make it fail like any other policy.
 
-Variants (``variant=``): stack/row/unstack use "default"; vertical_square has "rows_first"
+Each task has its script, a planner in ``SCRIPTS``. Variants (``variant=``, listed in the task's
+``TaskSpec.variants``): stack/row/unstack use "default"; vertical_square has "rows_first"
 (place the second table block, then the two upper blocks) and "stacks_first" (one stack, then
 the second table block, then its upper block). Block order, anchor and direction come from
 ``seed``, so two demos of a task differ.
 """
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 from ssr.core.types import Action, Observation
-from ssr.core.geometry import face_yaw, in_workspace, nearest_rotation, rotation_angle, world_to_pixel
+from ssr.core.geometry import X_MAX, X_MIN, face_yaw, in_workspace, nearest_rotation, rotation_angle, world_to_pixel
 from ssr.world.scene import FINGER_HALF, MAX_OPENING
+from ssr.world.tasks import TASK_SPECS
 
 GAP_M = 0.07            # centre-to-centre spacing of row neighbours (2 cm between faces: room for
                         # a 45-degree rotation grid's misalignment)
 AT_TARGET_M = 0.015     # a block within this (xy and z) of its target is done
 CLEAR_SLOT_M = 0.075   # a slot closer than this to a block centre is obstructed
 FREE_SPOT_M = 0.10      # unstacked blocks go at least this far from every other block
-VARIANTS = {"stack": ("default",), "row": ("default",), "unstack": ("default",),
-            "vertical_square": ("rows_first", "stacks_first")}
+
+Plan = list[tuple[int, np.ndarray]]     # (block index, target centre xyz in metres) in placing order
+Anchor = tuple[int, np.ndarray]         # (block index, its xyz when planned); moved: plan again
 
 
 class Oracle:
     """``act(obs) -> Action`` for ``world`` (a BlockWorld). Call ``reset(seed)`` each trial."""
 
     def __init__(self, world, variant: str = "default", seed: int = 0):
-        if variant not in VARIANTS[world.task]:
-            raise ValueError(f"unknown variant {variant!r} for {world.task}; valid: {', '.join(VARIANTS[world.task])}")
+        variants = TASK_SPECS[world.task].variants
+        if variant not in variants:
+            raise ValueError(f"unknown variant {variant!r} for {world.task}; valid: {', '.join(variants)}")
         self.world = world
         self.variant = variant
         self.reset(seed)
 
     def reset(self, seed: int) -> None:
         self.rng = np.random.default_rng([int(seed), 7])
-        self.plan: list[tuple[int, np.ndarray]] | None = None
-        self.anchor: tuple[int, np.ndarray] | None = None
+        self.plan: Plan | None = None
+        self.anchor: Anchor | None = None
         self.rel_yaw = 0.0
         self.last_place: tuple[int, np.ndarray, np.ndarray] | None = None  # (block, target, aim)
         self.correction: dict[tuple[int, tuple], np.ndarray] = {}          # (block, target) -> xy offset
@@ -51,37 +57,42 @@ class Oracle:
         return self.world.block_poses()
 
     def _make_plan(self, poses: np.ndarray) -> None:
+        order = [int(i) for i in self.rng.permutation(len(poses))]
+        self.plan, self.anchor = SCRIPTS[self.world.task](self, poses, order)
+
+    # One script per task (SCRIPTS): (poses (n, 7), a random block order) -> (plan, anchor).
+    def _plan_stack(self, poses: np.ndarray, order: list[int]) -> tuple[Plan, Anchor]:
         size = self.world.cfg.block_size_m
-        task, n = self.world.task, len(poses)
-        order = [int(i) for i in self.rng.permutation(n)]
-        if task == "unstack":
-            tower = sorted(range(n), key=lambda i: -poses[i, 2])[:-1]  # top first, bottom block stays
-            placed: list[np.ndarray] = []
-            self.plan = []
-            for i in tower:
-                spot = self._free_spot(poses, placed, exclude=set(tower))
-                placed.append(spot)
-                self.plan.append((i, np.array([spot[0], spot[1], size / 2])))
-            bottom = min(range(n), key=lambda i: poses[i, 2])
-            self.anchor = (bottom, poses[bottom, :3].copy())
-            return
-        n_slots = {"stack": 0, "row": 3, "vertical_square": 1}[task]
-        base, d, movers = self._layout(poses, order, n_slots)
+        base, _, movers = self._layout(poses, order, 0)
         a = poses[base, :3].copy()
-        self.anchor = (base, a)
-        if task == "stack":
-            self.plan = [(b, a + [0, 0, size * (k + 1)]) for k, b in enumerate(movers)]
-            return
-        if task == "row":
-            self.plan = [(b, a + np.r_[d * GAP_M * (k + 1), 0]) for k, b in enumerate(movers)]
-            return
-        b_table, up_a, up_b = movers
+        return [(b, a + [0, 0, size * (k + 1)]) for k, b in enumerate(movers)], (base, a)
+
+    def _plan_row(self, poses: np.ndarray, order: list[int]) -> tuple[Plan, Anchor]:
+        base, d, movers = self._layout(poses, order, 3)
+        a = poses[base, :3].copy()
+        return [(b, a + np.r_[d * GAP_M * (k + 1), 0]) for k, b in enumerate(movers)], (base, a)
+
+    def _plan_unstack(self, poses: np.ndarray, order: list[int]) -> tuple[Plan, Anchor]:
+        size, n = self.world.cfg.block_size_m, len(poses)
+        tower = sorted(range(n), key=lambda i: -poses[i, 2])[:-1]  # top first, bottom block stays
+        placed: list[np.ndarray] = []
+        plan: Plan = []
+        for i in tower:
+            spot = self._free_spot(poses, placed, exclude=set(tower))
+            placed.append(spot)
+            plan.append((i, np.array([spot[0], spot[1], size / 2])))
+        bottom = min(range(n), key=lambda i: poses[i, 2])
+        return plan, (bottom, poses[bottom, :3].copy())
+
+    def _plan_vertical_square(self, poses: np.ndarray, order: list[int]) -> tuple[Plan, Anchor]:
+        size = self.world.cfg.block_size_m
+        base, d, (b_table, up_a, up_b) = self._layout(poses, order, 1)
+        a = poses[base, :3].copy()
         spot_b = a + np.r_[d * GAP_M, 0]
         on_a, on_b = a + [0, 0, size], spot_b + [0, 0, size]
         if self.variant == "rows_first":
-            self.plan = [(b_table, spot_b), (up_a, on_a), (up_b, on_b)]
-        else:
-            self.plan = [(up_a, on_a), (b_table, spot_b), (up_b, on_b)]
+            return [(b_table, spot_b), (up_a, on_a), (up_b, on_b)], (base, a)
+        return [(up_a, on_a), (b_table, spot_b), (up_b, on_b)], (base, a)
 
     def _layout(self, poses, order, n_slots):
         """Choose (anchor block, unit xy direction, movers in slot order) for ``n_slots`` table slots.
@@ -121,7 +132,7 @@ class Oracle:
         centre_xy = [poses[i, :2] for i in range(len(poses)) if i not in exclude]
         tower_xy = poses[list(exclude)[0], :2]
         for _ in range(200):
-            xy = self.rng.uniform(-0.224 + 0.06, 0.224 - 0.06, size=2)
+            xy = self.rng.uniform(X_MIN + 0.06, X_MAX - 0.06, size=2)
             near = [tower_xy] + centre_xy + list(placed)
             if min(np.linalg.norm(xy - q) for q in near) >= FREE_SPOT_M:
                 return xy
@@ -199,3 +210,11 @@ class Oracle:
             if clear > best_clear + 1e-9:
                 best, best_clear = rot, clear
         return best
+
+
+SCRIPTS: dict[str, Callable[[Oracle, np.ndarray, list[int]], tuple[Plan, Anchor]]] = {
+    "stack": Oracle._plan_stack,
+    "row": Oracle._plan_row,
+    "unstack": Oracle._plan_unstack,
+    "vertical_square": Oracle._plan_vertical_square,
+}

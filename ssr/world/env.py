@@ -36,7 +36,7 @@ from ssr.core.types import Action, Observation
 from ssr.world import tasks
 from ssr.world.camera import HeightmapCamera
 from ssr.world.change import change_detected
-from ssr.core.geometry import in_workspace
+from ssr.core.geometry import X_MAX, X_MIN, in_workspace
 from ssr.world.primitives import PLACE_CLEARANCE, Gripper, action_pose
 from ssr.world.scene import BLOCK_COLORS, BlockSpec, Scene
 from ssr.world.shift import Perturbation
@@ -53,7 +53,7 @@ def place_release_m(task: str, rule: str) -> float:
     """Height (m) of a placed block's bottom above the surface under it when it is let go:
     the task's ``place_release_m`` (``rule="original"``) or 1.2 cm for every task ("uniform")."""
     if rule == "original":
-        return tasks.TASK_INFO[task].place_release_m
+        return tasks.TASK_SPECS[task].place_release_m
     if rule == "uniform":
         return PLACE_CLEARANCE
     raise ValueError(f"world.place_release={rule!r}: valid: original, uniform")
@@ -84,6 +84,7 @@ class BlockWorld:
 
     def __init__(self, task: str, profile: Profile, env_cfg: EnvCfg | None = None):
         self.task = check_task(task)
+        self.spec = tasks.TASK_SPECS[self.task]
         self.profile = profile
         self.cfg = profile.world
         self.env_cfg = env_cfg or EnvCfg()
@@ -109,8 +110,8 @@ class BlockWorld:
             self.scene.build(specs)
             self.gripper = Gripper(self.scene, self.cfg.finger_force_n, self.cfg.block_size_m,
                                    self.place_release_m)
-            if self.task == "unstack":
-                self._init_stack(rng)
+            if self.spec.start == "tower":
+                self._init_tower(rng)
             else:
                 self._init_scatter(rng)
             if self._valid_initial_state(clean):
@@ -126,7 +127,7 @@ class BlockWorld:
         return self._obs
 
     def _init_scatter(self, rng: np.random.Generator) -> None:
-        lo, hi = -0.224 + INIT_MARGIN_M, 0.224 - INIT_MARGIN_M
+        lo, hi = X_MIN + INIT_MARGIN_M, X_MAX - INIT_MARGIN_M
         for i in range(len(self.scene.block_ids)):
             xy = rng.uniform(lo, hi, size=2)
             orn = self.scene.p.getQuaternionFromEuler(rng.uniform(-np.pi, np.pi, size=3).tolist())
@@ -134,10 +135,10 @@ class BlockWorld:
             self.scene.step(int(0.3 * self.cfg.sim_hz))
         self.scene.settle(3.0)
 
-    def _init_stack(self, rng: np.random.Generator) -> None:
+    def _init_tower(self, rng: np.random.Generator) -> None:
         """A 4-block tower at one random (x, y), blocks in random order, zero roll and pitch; each
         block its own uniform yaw (original), or one tower yaw + N(0, 0.05 rad) (``shared``)."""
-        lo, hi = -0.224 + INIT_MARGIN_M, 0.224 - INIT_MARGIN_M
+        lo, hi = X_MIN + INIT_MARGIN_M, X_MAX - INIT_MARGIN_M
         xy = rng.uniform(lo, hi, size=2)
         yaw = rng.uniform(-np.pi, np.pi)
         shared = self.cfg.unstack_tower_yaw == "shared"
@@ -152,17 +153,18 @@ class BlockWorld:
 
     def _valid_initial_state(self, clean: bool) -> bool:
         """Every block inside the workspace (original), and a progress the trial can start from:
-        below 4 (project choice: a complete scene leaves nothing to do); exactly 1 for unstack (the
-        original rebuilds a tower until it stands), for ``clean`` (demos: also no block resting on
-        or leaning against another) and under ``eval.redraw_started`` (old)."""
+        below 4 (project choice: a complete scene leaves nothing to do); exactly 1 for a tower start
+        (unstack: the original rebuilds a tower until it stands), for ``clean`` (demos: also no
+        block resting on or leaning against another, except in a tower) and under
+        ``eval.redraw_started`` (old)."""
         poses = self.scene.block_poses()
         if not np.all(in_workspace(poses[:, 0], poses[:, 1], 0.02)):
             return False
-        if clean and self.task != "unstack" and not (np.all(poses[:, 2] < 0.035)
-                                                     and np.all(tasks.tilt_deg(poses[:, 3:]) < 10)):
+        tower = self.spec.start == "tower"
+        if clean and not tower and not (np.all(poses[:, 2] < 0.035) and np.all(tasks.tilt_deg(poses[:, 3:]) < 10)):
             return False  # a block landed on another, or leans: not a clean start
         start = tasks.progress(self.task, poses)
-        if clean or self.task == "unstack" or self.profile.eval.redraw_started:
+        if clean or tower or self.profile.eval.redraw_started:
             return start == tasks.MIN_PROGRESS
         return start < tasks.MAX_PROGRESS
 

@@ -15,7 +15,7 @@ import numpy as np
 import pybullet as pb
 from pybullet_utils.bullet_client import BulletClient
 
-BLOCK_COLORS = {  # Tableau palette, as in the original (good_robot.md §5)
+BLOCK_COLORS = {  # Tableau palette, as in the original (docs/original_protocol.md §7)
     "red": (255, 87, 89),
     "blue": (78, 121, 167),
     "green": (89, 161, 79),

@@ -1,4 +1,5 @@
-"""Scripted progress observers and task metadata (pure numpy; no simulator import).
+"""The task registry: one ``TaskSpec`` per task, with its progress observer (pure numpy; no
+simulator import).
 
 Progress is an integer 1..4 computed from block poses alone, following the SSR-era observers
 of the original code (docs/original_protocol.md). Poses are ``(n_blocks, 7)`` rows
@@ -7,12 +8,17 @@ z = 0, so a block resting on the table has z ~ 0.025). Blocks whose centre is ab
 ``AIR_Z_M`` are held by the gripper and ignored; ``n_blocks`` may be fewer than 4.
 
 Reversals and topples (``classify_transition``) follow the situation-removal rules of §4.
+
+``TASK_SPECS`` (keyed by the names in ``ssr.core.config.TASKS``, in that order) holds what
+differs between tasks: the metadata of ``conf/task/<name>.yaml`` and the behaviour chosen by
+task (observer, the primitive that advances progress, the initial scene, demonstrator variants).
+The demonstrator's per-task scripts are ``ssr.world.demonstrator.SCRIPTS``.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 from itertools import combinations
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 from omegaconf import OmegaConf
@@ -45,12 +51,24 @@ SQUARE_STACK_XY_TOL_M = 0.02        # tighter than STACK_XY_TOL_M so a 2-1 pyram
 
 MIN_PROGRESS, MAX_PROGRESS = 1, 4
 TRANSITIONS = ("ok", "reversal", "topple")
+STARTS = ("scatter", "tower")
 
 
 @dataclass(frozen=True)
-class TaskInfo:
-    """Metadata from ``conf/task/<name>.yaml``.
+class TaskSpec:
+    """Everything that differs between tasks; ``TASK_SPECS[name]``.
 
+    From the code:
+    observer: ``(n_blocks, 7)`` poses (metres, quaternions) -> progress 1..4.
+    advances_on: the primitive whose success raises progress by one: "place" (a block put in
+        place: stack, row, vertical_square) or "grasp" (a block taken off the tower: unstack).
+        In a "grasp" task any other rise means the tower toppled (``classify_transition``).
+    start: the initial scene (``ssr.world.env``): "scatter" (blocks dropped at random; the trial
+        may start at progress 1..3) or "tower" (a 4-block tower, rebuilt until it stands at
+        progress 1; the demos' no-block-on-another filter cannot apply).
+    variants: the demonstrator's variants (``ssr.world.demonstrator``); demos cycle through them.
+
+    From ``conf/task/<name>.yaml``:
     ideal_actions: actions of a perfect trial (action-efficiency denominator).
     place_dilation_m: SPOT-Q place-mask dilation in metres; None means no place mask.
     place_release_m: height (m) of a placed block's bottom above the surface under it when the
@@ -58,21 +76,34 @@ class TaskInfo:
     """
 
     name: str
+    observer: Callable[[np.ndarray], int]
+    advances_on: str
+    start: str
+    variants: tuple[str, ...]
     ideal_actions: int
     place_dilation_m: Optional[float]
     place_release_m: float
 
+    def __post_init__(self):
+        if self.advances_on not in PRIMITIVES:
+            raise ValueError(f"task {self.name}: advances_on={self.advances_on!r}; valid: {', '.join(PRIMITIVES)}")
+        if self.start not in STARTS:
+            raise ValueError(f"task {self.name}: start={self.start!r}; valid: {', '.join(STARTS)}")
+        if not self.variants:
+            raise ValueError(f"task {self.name}: give the demonstrator at least one variant")
+
 
 @dataclass
-class TaskCfg:  # mutable twin of TaskInfo so OmegaConf can merge into it in struct mode (and ssr.pretrain's task group)
+class TaskCfg:  # mutable twin of the yaml part of TaskSpec so OmegaConf can merge into it in struct mode (and ssr.pretrain's task group)
     name: str = "???"
     ideal_actions: int = 6
     place_dilation_m: Optional[float] = None
-    place_release_m: float = 0.01   # every task file sets it (load_task_info checks)
+    place_release_m: float = 0.01   # every task file sets it (load_task_metadata checks)
 
 
-def load_task_info(task: str) -> TaskInfo:
-    """Read ``conf/task/<task>.yaml``; a misspelt key, wrong type or bad value raises."""
+def load_task_metadata(task: str) -> dict:
+    """Read ``conf/task/<task>.yaml`` into the yaml fields of :class:`TaskSpec` (``name`` left
+    out); a misspelt key, wrong type or bad value raises."""
     check_task(task)
     path = CONF_DIR / "task" / f"{task}.yaml"
     if not path.exists():
@@ -82,20 +113,17 @@ def load_task_info(task: str) -> TaskInfo:
     given = OmegaConf.load(path)
     if "place_release_m" not in given:
         raise ValueError(f"{path}: missing place_release_m (the placed block's release height in metres)")
-    raw = OmegaConf.to_container(OmegaConf.merge(base, given), throw_on_missing=True)
-    info = TaskInfo(**raw)
-    if info.name != task:
-        raise ValueError(f"{path}: name={info.name!r} but the file is for task {task!r}")
-    if info.ideal_actions < 1:
-        raise ValueError(f"{path}: ideal_actions={info.ideal_actions} must be >= 1")
-    if info.place_dilation_m is not None and info.place_dilation_m < 0:
-        raise ValueError(f"{path}: place_dilation_m={info.place_dilation_m} must be >= 0 or null")
-    if not 0.0 <= info.place_release_m <= 0.1:
-        raise ValueError(f"{path}: place_release_m={info.place_release_m} must be in 0..0.1 m")
+    info = OmegaConf.to_container(OmegaConf.merge(base, given), throw_on_missing=True)
+    if info["name"] != task:
+        raise ValueError(f"{path}: name={info['name']!r} but the file is for task {task!r}")
+    if info["ideal_actions"] < 1:
+        raise ValueError(f"{path}: ideal_actions={info['ideal_actions']} must be >= 1")
+    if info["place_dilation_m"] is not None and info["place_dilation_m"] < 0:
+        raise ValueError(f"{path}: place_dilation_m={info['place_dilation_m']} must be >= 0 or null")
+    if not 0.0 <= info["place_release_m"] <= 0.1:
+        raise ValueError(f"{path}: place_release_m={info['place_release_m']} must be in 0..0.1 m")
+    del info["name"]
     return info
-
-
-TASK_INFO: dict[str, TaskInfo] = {t: load_task_info(t) for t in TASKS}
 
 
 # --- pose handling ---------------------------------------------------------------------------
@@ -215,22 +243,28 @@ def _clip(value: int) -> int:
     return int(min(max(value, MIN_PROGRESS), MAX_PROGRESS))
 
 
+def stack_progress(poses: np.ndarray) -> int:
+    """stack: the stack height, clipped to 1..4. poses: (n, 7)."""
+    return _clip(stack_height(poses))
+
+
+def row_progress(poses: np.ndarray) -> int:
+    """row: the largest row, clipped to 1..4. poses: (n, 7)."""
+    return _clip(row_size(poses))
+
+
+def unstack_progress(poses: np.ndarray) -> int:
+    """unstack: 5 - stack height (a full 4-block tower 1, every block on the table 4). poses: (n, 7)."""
+    return _clip(MAX_PROGRESS + 1 - _clip(stack_height(poses)))
+
+
 def progress(task: str, poses: np.ndarray) -> int:
-    """Task progress 1..4 from block poses.
+    """Task progress 1..4 from block poses: the task's ``TaskSpec.observer``.
 
     task: one of ``ssr.core.config.TASKS``. poses: (n_blocks, 7) [x, y, z, qx, qy, qz, qw] in metres.
-    stack: stack height; row: largest row; unstack: 5 - stack height (full 4-stack 1, all
-    blocks on the table 4); vertical_square: ``vertical_square_score``. Raises ValueError on an
-    unknown task or non-finite / misshapen poses.
+    Raises ValueError on an unknown task or non-finite / misshapen poses.
     """
-    check_task(task)
-    if task == "stack":
-        return _clip(stack_height(poses))
-    if task == "row":
-        return _clip(row_size(poses))
-    if task == "unstack":
-        return _clip(MAX_PROGRESS + 1 - _clip(stack_height(poses)))
-    return vertical_square_score(poses)
+    return TASK_SPECS[check_task(task)].observer(poses)
 
 
 def _check_progress(name: str, value: int) -> int:
@@ -248,9 +282,9 @@ def classify_transition(task: str, prev_progress: int, new_progress: int, primit
                         action_success: bool) -> str:
     """Classify one action's effect on progress as "ok", "reversal" or "topple".
 
-    Any drop is a "reversal". For unstack (progress rises as blocks come off the stack) a rise
-    on a place, a rise on a failed grasp, or a rise of more than 1 on a grasp means the stack
-    was knocked over: "topple" (the trial fails).
+    Any drop is a "reversal". Where progress advances on grasps (unstack: it rises as blocks
+    come off the stack) a rise on a place, a rise on a failed grasp, or a rise of more than 1 on
+    a grasp means the stack was knocked over: "topple" (the trial fails).
     """
     check_task(task)
     if primitive not in PRIMITIVES:
@@ -258,7 +292,21 @@ def classify_transition(task: str, prev_progress: int, new_progress: int, primit
     if is_reversal(prev_progress, new_progress):
         return "reversal"
     rise = int(new_progress) - int(prev_progress)
-    if task == "unstack" and rise > 0:
+    if TASK_SPECS[task].advances_on == "grasp" and rise > 0:
         if primitive == "place" or not action_success or rise > 1:
             return "topple"
     return "ok"
+
+
+# --- the registry ----------------------------------------------------------------------------
+def _spec(name: str, observer: Callable[[np.ndarray], int], advances_on: str = "place", start: str = "scatter",
+          variants: tuple[str, ...] = ("default",)) -> TaskSpec:
+    return TaskSpec(name, observer, advances_on, start, variants, **load_task_metadata(name))
+
+
+TASK_SPECS: dict[str, TaskSpec] = {s.name: s for s in (
+    _spec("stack", stack_progress),
+    _spec("row", row_progress),
+    _spec("unstack", unstack_progress, advances_on="grasp", start="tower"),
+    _spec("vertical_square", vertical_square_score, variants=("rows_first", "stacks_first")),
+)}

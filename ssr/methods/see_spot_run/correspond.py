@@ -11,7 +11,7 @@ flattened action coordinate of one primitive, flat order (rot, row, col), A = R 
   of A (every rotation, as in Alg. 2); the Cycle Consistency Distance is
   ``||xy[a_d] - xy[a_rematch]||_2`` in metres.
 
-Options (off by default, see ``reference/good_robot.md`` §6):
+Options (off by default, see ``docs/original_protocol.md`` §6):
 - ``ccd_reference="test_match"``: the original code's variant, CCD measured from ``xy[a_l]``
   (the test match) instead of ``xy[a_d]``.
 - ``smooth_sigma_px > 0``: each squared-distance map is Gaussian-smoothed over (row, col) per
@@ -47,9 +47,9 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from ssr.methods.see_spot_run.options import CCD_REFERENCES, TIE_BREAKS
+
 MODES = ("l2cd", "ccd")
-CCD_REFERENCES = ("demo_action", "test_match")
-TIE_BREAKS = ("first", "l2cd")
 SCORE_RTOL = 1e-9          # distance maps are compared after rounding to this fraction of their max
 CCD_QUANTUM_M = 1e-7       # CCD scores (metres) are compared after rounding to this
 
@@ -324,7 +324,7 @@ def f_corr_full(H_d: ArrayLike, a_d: int, H_l: ArrayLike, xy, mode: str, valid_d
 def f_corr(H_d: ArrayLike, a_d: int, H_l: ArrayLike, xy, mode: str, valid_d=None, valid_l=None, *,
            ccd_reference: str = "demo_action", smooth_sigma_px: float = 0.0,
            grid: Sequence[int] | None = None) -> tuple[int, float]:
-    """The DESIGN.md contract: -> (a_l, delta). See :func:`f_corr_full` for the arguments."""
+    """The correspondence contract (docs/architecture.md): -> (a_l, delta). See :func:`f_corr_full` for the arguments."""
     r = f_corr_full(H_d, a_d, H_l, xy, mode, valid_d, valid_l, ccd_reference=ccd_reference,
                     smooth_sigma_px=smooth_sigma_px, grid=grid)
     return r.a_l, r.delta

@@ -13,7 +13,7 @@ Per step, with M embedding functions and the N demos that have a step for the cu
    ``tie_break="l2cd"`` the tied pair with the smallest L2CD) and act on its live match. The
    decision record counts the pairs tied at the minimum (``n_tied``).
 
-Masks: like the original code (``reference/good_robot.md`` §6), the test task's SPOT-Q action
+Masks: like the original code (``docs/original_protocol.md`` §6), the test task's SPOT-Q action
 masks restrict both the live match and the demo re-match; Alg. 1/2 do not mention them.
 ``masks=False`` is the ablation that lets every action take part.
 
@@ -37,6 +37,7 @@ from ssr.methods.see_spot_run.correspond import (CCD_QUANTUM_M, CCD_REFERENCES, 
 from ssr.core.types import Action, Observation
 from ssr.records.demos import DemoError
 from ssr.core.geometry import action_xy, pixel_to_world, unflat_index
+from ssr.methods.spotq.policy import spotq_hashes
 
 MaskFn = Callable[[np.ndarray, str, "float | None", int], np.ndarray]
 
@@ -59,6 +60,9 @@ class DemoStepLike(Protocol):
 
 
 class DemoLike(Protocol):
+    """A demo of the test task; one loaded from a file (``ssr.records.demos.Demo``) also has its
+    ``sha256``, which enters every trial's fingerprint."""
+
     task: str
     seed: int
     steps: list
@@ -89,13 +93,16 @@ class SSRPolicy:
     tie_break: "first" (the original's argmin order) or "l2cd" (exact CCD ties broken by L2CD).
     exact: build the full float64 distance maps (``ssr.methods.see_spot_run.correspond``'s reference; the same decisions,
     slower: for benchmarking).
+    train_steps, annotated_actions: the costs Table 4 reports (``ssr.methods.protocol.Policy``), as
+    the builder counts them: 0 steps for SSR (no training on the test task), the fine-tuning steps
+    for SSR-ft; the demos' actions for both.
     """
 
     def __init__(self, embedders: Sequence[Embedder], demos: Sequence[DemoLike], mode: str,
                  place_dilation_m: float | None, n_rotations: int, px: int, *, literal: bool = False,
                  cache_dir: str | os.PathLike | None = None, ccd_reference: str = "demo_action",
                  smooth_sigma_px: float = 0.0, mask_fn: MaskFn | None = None, masks: bool = True,
-                 tie_break: str = "first", exact: bool = False):
+                 tie_break: str = "first", exact: bool = False, train_steps: int = 0, annotated_actions: int = 0):
         if not embedders:
             raise ValueError("SSRPolicy needs at least one embedder")
         if not demos:
@@ -132,6 +139,8 @@ class SSRPolicy:
         self.masks = masks
         self.tie_break = tie_break
         self.exact = bool(exact)
+        self.train_steps = int(train_steps)
+        self.annotated_actions = int(annotated_actions)
         self.xy = action_xy(self.R, self.px)          # (A, 2) metres
         self._ase_cache: dict[tuple[int, int, int, str], ASEMap] = {}   # (m, n, p, prim) -> (A, D) map
         self._mask_cache: dict[tuple[int, int, str], np.ndarray] = {}         # (n, p, prim) -> (A,)
@@ -140,6 +149,14 @@ class SSRPolicy:
     @property
     def method(self) -> str:
         return f"ssr_{self.mode}"
+
+    @property
+    def checkpoint_hashes(self) -> dict[str, str | None]:
+        return spotq_hashes(self.embedders)
+
+    @property
+    def demo_hashes(self) -> dict[str, str]:
+        return {f"demo-{d.task}-{i}": d.sha256 for i, d in enumerate(self.demos) if getattr(d, "sha256", None)}
 
     def reset(self, trial_info: dict) -> None:
         """Start a trial: clears per-trial state, keeps the demo ASE cache."""

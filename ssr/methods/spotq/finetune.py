@@ -273,14 +273,14 @@ def finetune(net: QNetwork, demos: Sequence, finals: Sequence[Optional[tuple]], 
     """Fine-tune ``net`` (base policy ``base``, modified in place) on ``fold``'s demos."""
     from tqdm import tqdm
 
-    from ssr.world.tasks import TASK_INFO
+    from ssr.world.tasks import TASK_SPECS
 
     recipe.validate()
     if check_task(base) == check_task(fold):
         raise ValueError(f"base policy {base!r} is the fold's own task (leave-one-out)")
     rng = np.random.default_rng(run_seed(profile_name, fold, base, seed))
     torch.manual_seed(run_seed(profile_name, fold, base, seed))
-    dilation, px = TASK_INFO[fold].place_dilation_m, net.px
+    dilation, px = TASK_SPECS[fold].place_dilation_m, net.px
     trans = [demo_transitions(d, f, fold, recipe.discount) for d, f in zip(demos, finals)]
     opt = torch.optim.SGD(trainable(net, recipe.train), lr=recipe.lr, momentum=recipe.momentum,
                           weight_decay=recipe.weight_decay)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, fields
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, Iterable, Optional
 
 import numpy as np
 import torch
@@ -84,6 +84,12 @@ class SpotQEmbedder:
         return self.net.final_weight(primitive).cpu()
 
 
+def spotq_hashes(embedders: Iterable[SpotQEmbedder]) -> dict[str, Optional[str]]:
+    """``{"spotq-<name>": sha256}``: the names under which a policy lists its SPOT-Q networks
+    (``ssr.methods.protocol.Policy.checkpoint_hashes``)."""
+    return {f"spotq-{e.name}": e.sha256 for e in embedders}
+
+
 def _cfg(cls, values: dict):
     names = {f.name for f in fields(cls)}
     return cls(**{k: v for k, v in values.items() if k in names})
@@ -138,7 +144,8 @@ def spotq_payload(net: QNetwork, task: str, profile: Profile, state_dict: Option
 class SpotQPolicy:
     """Greedy SPOT-Q policy: the masked argmax of the embedder's Q maps for ``obs.primitive``.
 
-    place_dilation_m: the task's place-mask dilation (None = no place mask)."""
+    place_dilation_m: the task's place-mask dilation (None = no place mask). Its costs are the
+    embedder's: the network was trained on the test task itself."""
 
     method = "spot_q"
 
@@ -147,12 +154,28 @@ class SpotQPolicy:
         self.place_dilation_m = place_dilation_m
         self.trial_info: dict = {}
 
+    @property
+    def train_steps(self) -> int:
+        return self.embedder.train_steps
+
+    @property
+    def annotated_actions(self) -> int:
+        return self.embedder.annotated_actions
+
+    @property
+    def checkpoint_hashes(self) -> dict[str, Optional[str]]:
+        return spotq_hashes([self.embedder])
+
+    @property
+    def demo_hashes(self) -> dict[str, str]:
+        return {}
+
     @classmethod
     def from_checkpoint(cls, task: str, profile_name: str, checkpoint_dir: str | Path | None = None,
                         seed: int = 0) -> "SpotQPolicy":
         """The shipped policy of ``task`` with that task's place mask (the SPOT-Q ceiling method)."""
-        from ssr.world.tasks import TASK_INFO
-        return cls(load_spotq(task, profile_name, checkpoint_dir, seed=seed), TASK_INFO[task].place_dilation_m)
+        from ssr.world.tasks import TASK_SPECS
+        return cls(load_spotq(task, profile_name, checkpoint_dir, seed=seed), TASK_SPECS[task].place_dilation_m)
 
     def reset(self, trial_info: dict) -> None:
         self.trial_info = dict(trial_info)

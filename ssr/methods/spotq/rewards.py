@@ -13,7 +13,7 @@ import torch
 
 from ssr.world.change import CHANGE_FRACTION, CHANGE_MAX_M, CHANGE_MIN_M, change_detected  # noqa: F401 (re-export)
 from ssr.core.geometry import PRIMITIVES
-from ssr.world.tasks import classify_transition
+from ssr.world.tasks import TASK_SPECS, classify_transition
 
 BASE_REWARD = {"grasp": 1.0, "place": 1.0}
 
@@ -49,7 +49,7 @@ def action_outcome(task: str, primitive: str, progress_before: int, progress_aft
     reversal = bool(world_reversal) or kind != "ok"
     if primitive == "grasp":
         success = grasped
-    elif task == "unstack":
+    elif TASK_SPECS[task].advances_on == "grasp":   # a place succeeds when it loses nothing (unstack)
         success = progress_after >= progress_before
     else:
         success = progress_after > progress_before

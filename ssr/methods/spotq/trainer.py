@@ -65,8 +65,9 @@ from ssr.methods.spotq.policy import (SpotQEmbedder, SpotQPolicy, checkpoint_pat
 from ssr.methods.spotq.reload import DeclineWatch
 from ssr.methods.spotq.replay import ReplayBuffer
 from ssr.methods.spotq.rewards import action_outcome, change_detected, masked_max, trial_rewards, two_step_label
+from ssr.methods.training import ResumeError, TrainingRun, load_state, save_state
 from ssr.core.types import Action, Observation
-from ssr.world.tasks import TASK_INFO
+from ssr.world.tasks import TASK_SPECS
 
 RUN_ROOT = REPO / "runs" / "pretrain"
 TRAIN_SEED_BASE = 1_000_000       # training scenes: TRAIN_SEED_BASE * (task index + 1) + trial index
@@ -84,10 +85,6 @@ CURVE_FIELDS = ("trial", "seed", "actions", "trial_actions", "success", "end_rea
                 "grasp_rate", "place_rate", "epsilon", "train_steps", "wall_time_s", "val_success",
                 "val_ci_low", "val_ci_high", "reload_to")
 RANDOM_WHEN_EXPLORING = 0.5       # original: an exploring step is a random unmasked action half the time
-
-
-class ResumeError(RuntimeError):
-    """A resume file that cannot be continued (unreadable, another task or seed, another config)."""
 
 
 def epsilon(t: int, decay: float) -> float:
@@ -179,7 +176,7 @@ class TrialLog:
         self.slots, self.ids, self.rewards = self.slots or [], self.ids or [], self.rewards or []
 
 
-class SpotQTrainer:
+class SpotQTrainer(TrainingRun):
     """Train (or resume) one task's SPOT-Q policy and ship its checkpoint.
 
     run_dir: resume state and learning curve (default ``runs/pretrain/<profile>/<task>/s<seed>``).
@@ -200,7 +197,7 @@ class SpotQTrainer:
         self.profile = profile
         self.cfg = profile.spotq
         self.px, self.R = profile.world.heightmap_px, profile.world.n_rotations
-        self.dilation = TASK_INFO[task].place_dilation_m
+        self.dilation = TASK_SPECS[task].place_dilation_m
         self.run_dir = Path(run_dir) if run_dir else RUN_ROOT / profile.name / task / f"s{self.seed}"
         self.checkpoint_dir = checkpoint_dir
         self.progress_bar = progress_bar
@@ -238,10 +235,6 @@ class SpotQTrainer:
         raise ValueError(f"spotq.optimizer={c.optimizer!r}; valid: sgd, adam")
 
     @property
-    def resume_path(self) -> Path:
-        return self.run_dir / "resume.pt"
-
-    @property
     def shipped_path(self) -> Path:
         return checkpoint_path(self.task, self.profile.name, self.checkpoint_dir, self.seed)
 
@@ -272,30 +265,39 @@ class SpotQTrainer:
 
         start, wall0 = time.monotonic(), self.c.wall_time_s
         self._clock = lambda: wall0 + time.monotonic() - start
-        last_ckpt = last_plot = time.monotonic()
-        world = self.world_factory(self.task, self._train_world_profile())
+        self._last_plot = time.monotonic()
+        self._world = world = self.world_factory(self.task, self._train_world_profile())
         try:
-            obs = self._start_trial(world)
-            q = self.net.q_maps(obs.color, obs.depth, obs.primitive).cpu()
-            bar = tqdm(total=self.cfg.train_actions, initial=self.c.actions, unit="act", dynamic_ncols=True,
-                       desc=f"spotq {self.task}", disable=not self.progress_bar, position=self.bar_position)
-            with bar:
-                while self.c.actions < self.cfg.train_actions:
-                    obs, q = self.step(world, obs, q)
-                    bar.update(1)
-                    bar.set_postfix(self._postfix(), refresh=False)
-                    if validation_due(self.c.actions, self.cfg):
-                        self._snapshot_eval()
-                    if time.monotonic() - last_ckpt >= self.cfg.checkpoint_every_s:
-                        plot = time.monotonic() - last_plot >= PLOT_EVERY_S
-                        self.save_resume(plot=plot)
-                        last_ckpt = time.monotonic()
-                        last_plot = last_ckpt if plot else last_plot
+            self._obs = self._start_trial(world)
+            self._q = self.net.q_maps(self._obs.color, self._obs.depth, self._obs.primitive).cpu()
+            self._bar = tqdm(total=self.cfg.train_actions, initial=self.c.actions, unit="act", dynamic_ncols=True,
+                             desc=f"spotq {self.task}", disable=not self.progress_bar, position=self.bar_position)
+            with self._bar:
+                self.loop(self._bar)
             self._close_trial(partial=True)
             self.finished = True
             self.save_resume(plot=True)
         finally:
             world.close()
+
+    # TrainingRun: the unit is one environment action
+    @property
+    def checkpoint_every_s(self) -> float:
+        return self.cfg.checkpoint_every_s
+
+    def units_done(self) -> int:
+        return self.c.actions
+
+    def units_total(self) -> int:
+        return self.cfg.train_actions
+
+    def train_step(self) -> None:
+        self._obs, self._q = self.step(self._world, self._obs, self._q)
+
+    def after_step(self) -> None:
+        self._bar.set_postfix(self._postfix(), refresh=False)
+        if validation_due(self.c.actions, self.cfg):
+            self._snapshot_eval()
 
     # ------------------------------------------------------------------ one action
     def step(self, world, obs: Observation, q: torch.Tensor) -> tuple[Observation, torch.Tensor]:
@@ -523,8 +525,11 @@ class SpotQTrainer:
         return save_checkpoint(self.shipped_path, payload, sidecar)
 
     # ------------------------------------------------------------------ resume
-    def save_resume(self, plot: bool = False) -> None:
-        """Atomically write the resume state, learning_curve.csv and (if plot) learning_curve.png."""
+    def save_resume(self, plot: Optional[bool] = None) -> None:
+        """Atomically write the resume state, learning_curve.csv and (if plot; None: when the last
+        plot is PLOT_EVERY_S old) learning_curve.png."""
+        if plot is None:
+            plot = time.monotonic() - getattr(self, "_last_plot", 0.0) >= PLOT_EVERY_S
         if hasattr(self, "_clock"):
             self.c.wall_time_s = self._clock()
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -539,22 +544,17 @@ class SpotQTrainer:
             "reload": {"watch": self.watch.state_dict(), "target": self.reload_target, "events": self.reloads},
             "trial": {"index": t.index, "seed": t.seed, "slots": t.slots, "ids": t.ids, "rewards": t.rewards},
         }
-        tmp = self.resume_path.with_name(self.resume_path.name + ".tmp")
-        torch.save(state, tmp)
-        os.replace(tmp, self.resume_path)
+        save_state(self.resume_path, state)
         write_curve_csv(self.run_dir / "learning_curve.csv", self.curve)
         if plot:
             plot_curve(self.run_dir / "learning_curve.png", self.curve, self.curve_title)
+            self._last_plot = time.monotonic()
 
     def load_resume(self) -> bool:
         """Restore from ``resume.pt`` if it exists; returns whether it did."""
         if not self.resume_path.exists():
             return False
-        try:
-            state = torch.load(self.resume_path, map_location="cpu", weights_only=True)
-        except Exception as e:  # corrupt zip / pickle
-            raise ResumeError(f"resume file {self.resume_path} is unreadable ({type(e).__name__}: {e}); "
-                               "delete it to train from scratch") from e
+        state = load_state(self.resume_path)
         self._check_compatible(state)
         self.net.load_state_dict(state["net"])
         self.opt.load_state_dict(state["optim"])

@@ -71,6 +71,15 @@ class TransporterPolicy:
     def annotated_actions(self) -> int:
         return int(self.sidecar.get("annotated_actions", 0))
 
+    @property
+    def checkpoint_hashes(self) -> dict[str, str]:
+        """The model file's sha256 from its sidecar (none for a model made in memory)."""
+        return {self.name: self.sidecar["sha256"]} if self.sidecar.get("sha256") else {}
+
+    @property
+    def demo_hashes(self) -> dict[str, str]:
+        return {}   # trained on the demos; at test time it sees only observations
+
     def reset(self, trial_info: dict | None = None) -> None:
         """Start a trial: forget any remembered place."""
         self._memory, self._trial = None, dict(trial_info or {})

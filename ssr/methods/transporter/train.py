@@ -1,18 +1,16 @@
 """Train TransporterNet on the test task's demonstrations (batch 1, Adam, SE(2) augmentation).
 
-    python -m baselines.transporter.train fold=row profile=cpu [steps=N] [seed=0] [n_demos=2] [fresh=true]
-
-A fold is the held-out test task; TransporterNet trains on that task's own demos. A resume state is
-written every profile.transporter.checkpoint_every_s under runs/transporter/<profile>/<fold>/ (and on
-SIGINT/SIGTERM); rerunning the same command continues from it, and a larger steps= extends it. At the
-end checkpoints/<profile>/transporter-<fold>-s<seed>.pt is written with a JSON sidecar (ssr.core.checkpoints).
+The command line is ``python -m baselines.transporter.train`` (``ssr.train_transporter``). A fold
+is the held-out test task; TransporterNet trains on that task's own demos. A resume state is
+written every profile.transporter.checkpoint_every_s under runs/transporter/<profile>/<fold>/s<seed>/
+(and on SIGINT/SIGTERM; the loop is ``ssr.methods.training``); rerunning continues from it, and a
+larger steps= extends it. At the end checkpoints/<profile>/transporter-<fold>-s<seed>.pt is written
+with a JSON sidecar (ssr.core.checkpoints).
 """
 from __future__ import annotations
 
 import dataclasses
 import os
-import signal
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,16 +21,14 @@ import torch
 from tqdm import tqdm
 
 from ssr.core.checkpoints import REPO, save_checkpoint
-from ssr.core.config import TASKS, Profile, check_task, load_profile
+from ssr.core.config import Profile, check_task
 from ssr.core.types import Action
 from ssr.methods.transporter.augment import sample_se2, se2_warp_image
+from ssr.methods.training import TrainingRun, load_state, save_state, stop_on_signals
 from ssr.methods.transporter.network import FORMAT, TransporterModel, preprocess
 
-CLI_KEYS = ("fold", "profile", "steps", "seed", "n_demos", "fresh")
-
-
 class TransporterTrainError(RuntimeError):
-    """Bad demos, a resume state that does not match the request, or bad command-line arguments."""
+    """Bad demos, or a resume state that does not match the request."""
 
 
 @dataclass
@@ -112,13 +108,6 @@ def _signature(model, profile: Profile, demos, augment: bool, seed: int, lr: flo
                 seed=seed, tasks=sorted({d.task for d in demos}), demo_seeds=[int(d.seed) for d in demos])
 
 
-def _save_resume(path: Path, state: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
-
-
 def _loss_curve(losses: list, n: int = 20) -> list[float]:
     tot = np.array([a + b for a, b in losses], dtype=np.float64)
     if not len(tot):
@@ -142,6 +131,79 @@ def _sidecar(profile: Profile, demos, sig: dict, step: int, wall: float, losses:
         final_loss=round(float(np.mean(tot[-50:])), 4) if tot else None)
 
 
+class TransporterRun(TrainingRun):
+    """One TransporterNet training run (the unit is an optimiser step on one sampled demo pair)."""
+
+    def __init__(self, demos: Sequence, profile: Profile, steps: int, run_dir: str | os.PathLike, seed: int,
+                 augment: bool, lr: float, model: TransporterModel | None, progress: bool):
+        self.profile, self.demos, self.steps, self.augment, self.progress = profile, demos, steps, augment, progress
+        self.run_dir, self.checkpoint_every_s = Path(run_dir), profile.transporter.checkpoint_every_s
+        self.samples = samples_from_demos(demos, profile.world.heightmap_px, profile.world.n_rotations)
+        torch.manual_seed(seed)
+        self.rng = np.random.default_rng(seed)
+        self.model = model if model is not None else TransporterModel.from_profile(profile)  # after the seeding
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=lr)
+        self.sig = _signature(self.model, profile, demos, augment, seed, lr)
+        self.step, self.losses, self.wall = 0, [], 0.0
+
+    def units_done(self) -> int:
+        return self.step
+
+    def units_total(self) -> int:
+        return self.steps
+
+    def restore(self) -> None:
+        """Continue from resume.pt; TransporterTrainError when it was made for another run."""
+        st = load_state(self.resume_path)
+        diff = sorted(k for k in set(self.sig) | set(st["signature"]) if self.sig.get(k) != st["signature"].get(k))
+        if diff:
+            raise TransporterTrainError(f"{self.resume_path} was made with different {', '.join(diff)}; "
+                                        "pass fresh=true to start over (or delete that directory)")
+        if st["step"] > self.steps:
+            raise TransporterTrainError(f"{self.resume_path} already has {st['step']} steps > steps={self.steps}; "
+                                        "ask for at least that many or pass fresh=true")
+        self.model.load_state_dict(st["model"]), self.opt.load_state_dict(st["optim"])
+        self.step, self.losses, self.wall = int(st["step"]), [list(x) for x in st["losses"]], float(st["wall_time_s"])
+        torch.set_rng_state(st["torch_rng"])
+        self.rng.bit_generator.state = st["np_rng"]
+
+    def save_resume(self) -> None:
+        save_state(self.resume_path, dict(
+            model=self.model.state_dict(), optim=self.opt.state_dict(), step=self.step, losses=self.losses,
+            wall_time_s=self.wall, torch_rng=torch.get_rng_state(), np_rng=self.rng.bit_generator.state,
+            signature=self.sig))
+
+    def train_step(self) -> None:
+        s = self.samples[int(self.rng.integers(len(self.samples)))]
+        item = make_item(self.model, s, self.rng if self.augment else None, self.profile.transporter.aug_rot_sigma_deg)
+        lp, lq = self.model.loss(item.x, item.pick_flat, item.pick_rc, item.place_flat)
+        self.opt.zero_grad(set_to_none=True)
+        (lp + lq).backward()
+        self.opt.step()
+        self.step += 1
+        self.losses.append([round(lp.item(), 5), round(lq.item(), 5)])
+        now = time.monotonic()
+        self.wall, self._t0 = self.wall + (now - self._t0), now
+
+    def after_step(self) -> None:
+        if self.step % 10 == 0:
+            self._bar.set_postfix(pick=f"{np.mean([a for a, _ in self.losses[-50:]]):.3f}",
+                                  place=f"{np.mean([b for _, b in self.losses[-50:]]):.3f}")
+
+    def run(self, stop: Callable[[], bool]) -> bool:
+        """Train to ``steps``; False when stopped early. The resume state is saved at the end either way."""
+        self.model.train()
+        self._t0 = time.monotonic()
+        self._bar = tqdm(total=self.steps, initial=self.step, desc="transporter", disable=not self.progress,
+                         dynamic_ncols=True)
+        try:
+            finished = self.loop(self._bar, stop)
+        finally:
+            self._bar.close()
+        self.save_resume()
+        return finished
+
+
 def train(demos: Sequence, profile: Profile, *, steps: int | None = None, run_dir: str | os.PathLike,
           checkpoint_path: str | os.PathLike | None, seed: int = 0, augment: bool = True, fresh: bool = False,
           lr: float | None = None, progress: bool = True, stop: Callable[[], bool] = lambda: False,
@@ -156,136 +218,40 @@ def train(demos: Sequence, profile: Profile, *, steps: int | None = None, run_di
         raise TransporterTrainError(f"steps={steps}: must be >= 0")
     if not demos:
         raise TransporterTrainError("no demos to train on")
-    samples = samples_from_demos(demos, profile.world.heightmap_px, profile.world.n_rotations)
-    torch.manual_seed(seed)
-    rng = np.random.default_rng(seed)
-    model = model if model is not None else TransporterModel.from_profile(profile)
-    lr = t.lr if lr is None else float(lr)
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
-    sig = _signature(model, profile, demos, augment, seed, lr)
-    resume = Path(run_dir) / "resume.pt"
-    step, losses, wall = 0, [], 0.0
-    if resume.exists() and not fresh:
-        st = torch.load(resume, map_location="cpu", weights_only=True)
-        diff = sorted(k for k in set(sig) | set(st["signature"]) if sig.get(k) != st["signature"].get(k))
-        if diff:
-            raise TransporterTrainError(f"{resume} was made with different {', '.join(diff)}; "
-                                        "pass fresh=true to start over (or delete that directory)")
-        if st["step"] > steps:
-            raise TransporterTrainError(f"{resume} already has {st['step']} steps > steps={steps}; "
-                                        "ask for at least that many or pass fresh=true")
-        model.load_state_dict(st["model"]), opt.load_state_dict(st["optim"])
-        step, losses, wall = int(st["step"]), [list(x) for x in st["losses"]], float(st["wall_time_s"])
-        torch.set_rng_state(st["torch_rng"])
-        rng.bit_generator.state = st["np_rng"]
-
-    def state() -> dict:
-        return dict(model=model.state_dict(), optim=opt.state_dict(), step=step, losses=losses, wall_time_s=wall,
-                    torch_rng=torch.get_rng_state(), np_rng=rng.bit_generator.state, signature=sig)
-
-    model.train()
-    last_save, t0 = time.monotonic(), time.monotonic()
-    bar = tqdm(total=steps, initial=step, desc="transporter", disable=not progress, dynamic_ncols=True)
-    stopped = False
-    try:
-        while step < steps:
-            if stop():
-                stopped = True
-                break
-            s = samples[int(rng.integers(len(samples)))]
-            item = make_item(model, s, rng if augment else None, t.aug_rot_sigma_deg)
-            lp, lq = model.loss(item.x, item.pick_flat, item.pick_rc, item.place_flat)
-            opt.zero_grad(set_to_none=True)
-            (lp + lq).backward()
-            opt.step()
-            step += 1
-            losses.append([round(lp.item(), 5), round(lq.item(), 5)])
-            now = time.monotonic()
-            wall, t0 = wall + (now - t0), now
-            bar.update(1)
-            if step % 10 == 0:
-                bar.set_postfix(pick=f"{np.mean([a for a, _ in losses[-50:]]):.3f}",
-                                place=f"{np.mean([b for _, b in losses[-50:]]):.3f}")
-            if now - last_save >= t.checkpoint_every_s:
-                _save_resume(resume, state())
-                last_save = time.monotonic()
-    finally:
-        bar.close()
-    _save_resume(resume, state())  # not on an exception: the state may be mid-step; the periodic one stands
-    if stopped:
-        return TrainResult(model, step, False, losses, None, None)
+    run = TransporterRun(demos, profile, steps, run_dir, seed, augment, t.lr if lr is None else float(lr), model,
+                         progress)
+    if run.resume_path.exists() and not fresh:
+        run.restore()
+    if not run.run(stop):
+        return TrainResult(run.model, run.step, False, run.losses, None, None)
     sidecar, path = None, None
     if checkpoint_path is not None:
         path = Path(checkpoint_path)
-        payload = dict(format=FORMAT, model_config=model.config, state_dict=model.state_dict())
-        sidecar = save_checkpoint(path, payload, _sidecar(profile, demos, sig, step, wall, losses, len(samples)))
-    return TrainResult(model, step, True, losses, sidecar, path)
+        payload = dict(format=FORMAT, model_config=run.model.config, state_dict=run.model.state_dict())
+        sidecar = save_checkpoint(path, payload, _sidecar(profile, demos, run.sig, run.step, run.wall, run.losses,
+                                                          len(run.samples)))
+    return TrainResult(run.model, run.step, True, run.losses, sidecar, path)
 
 
-def _parse(argv: list[str]) -> dict:
-    args = {}
-    for a in argv:
-        k, eq, v = a.partition("=")
-        if not eq or k not in CLI_KEYS:
-            raise TransporterTrainError(f"bad argument {a!r}; use key=value with keys: {', '.join(CLI_KEYS)}")
-        args[k] = v
-    if "fold" not in args:
-        raise TransporterTrainError(f"fold= is required; valid: {', '.join(TASKS)}")
-    return args
+def train_fold(fold: str, profile: Profile, seed: int = 0, steps: int | None = None, n_demos: int | None = None,
+               fresh: bool = False, run_root: str | os.PathLike = REPO / "runs" / "transporter",
+               checkpoint_root: str | os.PathLike = REPO / "checkpoints", demo_root: str | os.PathLike | None = None,
+               progress: bool = True) -> TrainResult:
+    """Train (or resume) fold ``fold``'s TransporterNet on its ``n_demos`` demos (default
+    profile.eval.n_demos); SIGINT/SIGTERM stop it with the resume state saved (``completed`` False).
 
+    Writes ``<run_root>/<profile>/<fold>/s<seed>/resume.pt`` and, when finished,
+    ``<checkpoint_root>/<profile>/transporter-<fold>-s<seed>.pt`` with its sidecar."""
+    from ssr.records.demos import load_demos  # late: the model code does not need the demo stack
 
-def _truthy(v: str) -> bool:
-    if v.lower() in ("1", "true", "yes"):
-        return True
-    if v.lower() in ("0", "false", "no"):
-        return False
-    raise TransporterTrainError(f"fresh={v!r}: use true or false")
-
-
-def main(argv: list[str] | None = None, root: str | os.PathLike = REPO) -> TrainResult:
-    """The command line. root: where runs/ and checkpoints/ go (the repo; tests use a temporary one)."""
-    args = _parse(sys.argv[1:] if argv is None else argv)
-    fold = check_task(args["fold"])
-    profile = load_profile(args.get("profile", "cpu"))
-    n_demos = int(args.get("n_demos", profile.eval.n_demos))
+    fold = check_task(fold)
+    n_demos = profile.eval.n_demos if n_demos is None else int(n_demos)
     torch.set_num_threads(max(1, profile.transporter.threads))
-    from ssr.records.demos import load_demos  # imported here so the model code does not need the demo stack
-    demos = load_demos(fold, profile.name, n_demos)
+    demos = load_demos(fold, profile.name, n_demos, **({} if demo_root is None else {"root": Path(demo_root)}))
     if len(demos) < n_demos:
         raise TransporterTrainError(f"load_demos({fold!r}, {profile.name!r}, {n_demos}) returned {len(demos)} demos")
-    flag = {"stop": False}
-
-    def on_signal(signum, _frame):
-        flag["stop"] = True
-        print(f"\nsignal {signum}: saving the resume state after this step", file=sys.stderr)
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    run_dir = Path(root) / "runs" / "transporter" / profile.name / fold / f"s{int(args.get('seed', 0))}"
-    seed = int(args.get("seed", 0))
-    ckpt = Path(root) / "checkpoints" / profile.name / f"transporter-{fold}-s{seed}.pt"
-    try:
-        res = train(demos, profile, steps=int(args["steps"]) if "steps" in args else None, run_dir=run_dir,
-                    checkpoint_path=ckpt, seed=seed, fresh=_truthy(args.get("fresh", "false")),
-                    stop=lambda: flag["stop"])
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-    if res.completed:
-        sc = res.sidecar
-        print(f"wrote {ckpt}: {sc['train_steps']} steps, {sc['wall_time_s']} s ({sc['s_per_step']} s/step), "
-              f"final loss {sc['final_loss']}")
-    else:
-        print(f"stopped at step {res.steps}; rerun the same command to resume from {run_dir / 'resume.pt'}")
-    return res
-
-
-def cli() -> None:
-    """``python -m baselines.transporter.train ...``: one-line errors instead of tracebacks."""
-    try:
-        main()
-    except (TransporterTrainError, ValueError) as e:
-        sys.exit(f"error: {e}")
-
-
-if __name__ == "__main__":
-    cli()
+    run_dir = Path(run_root) / profile.name / fold / f"s{int(seed)}"
+    with stop_on_signals() as stop:
+        return train(demos, profile, steps=steps, run_dir=run_dir,
+                     checkpoint_path=Path(checkpoint_root) / profile.name / f"transporter-{fold}-s{int(seed)}.pt",
+                     seed=int(seed), fresh=fresh, stop=stop, progress=progress)

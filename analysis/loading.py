@@ -1,19 +1,19 @@
-"""Load and validate per-trial rows (DESIGN.md "Contracts": the per-trial record).
+"""Load and validate per-trial rows (``ssr.records.TrialRow``: the per-trial record).
 
 Sources: a sweep's ``RUNS_DIR`` (its ``index.jsonl`` when fresh, else the ``trial_*.mcap``
 records through ``ssr.records.read_trial_summary``) and external CSV/parquet tables with the
 same columns (e.g. a real robot's log). A sweep's records lie at
-``OUT/<method>/<fold>[/<env>]/trial_NNN.mcap`` (one training run per policy) or
-``OUT/<method>/<fold>[/<env>]/s<k>/trial_NNN.mcap`` (policy seed k); folders whose name starts
-with a dot (``.damaged/``) and files not named exactly ``trial_<n>.mcap`` (``*.recovered.mcap``)
-are never read. Problems are never silent: bad columns or values raise
+``OUT/<method>/<fold>/s<k>/[<env>/]trial_NNN.mcap`` (policy seed k; ``ssr.records.RunLayout``);
+records made before policy seeds lie at ``OUT/<method>/<fold>[/<env>]/trial_NNN.mcap`` and read as
+seed 0. Folders whose name starts with a dot (``.damaged/``) and files not named exactly
+``trial_<n>.mcap`` (``*.recovered.mcap``) are never read. Problems are never silent: bad columns or values raise
 :class:`TrialDataError` naming them; skipped files are counted in one :class:`AnalysisWarning`.
 
 ``policy_seed`` (the training seed of the method's checkpoints, part of the trial key) may be
 missing: it is 0 then, as for every record made before policy seeds.
 
 Only ``trial_<digits>.mcap`` files outside hidden folders are records (the rule of
-``ssr.harness.runs.is_record``): ``*.recovered.mcap``, ``.damaged/`` and ``.hydra/`` are never read.
+``ssr.records.RunLayout.is_record``): ``*.recovered.mcap``, ``.damaged/`` and ``.hydra/`` are never read.
 
 ``had_reversal`` may be missing (column or value): it is derived from ``progress_seq``. When
 both are present and disagree, ``progress_seq`` (the evidence) wins and a warning counts the
@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import sys
 import warnings
 from pathlib import Path
@@ -47,12 +46,11 @@ import pandas as pd
 
 from analysis.metrics import (MAX_PROGRESS, PROGRESS_SCORING, detect_reversal, parse_progress_seq,
                               scored_max_progress)
+from ssr.records import ROW_FIELDS, RunLayout
 
 DEFAULT_SCORING = "original"    # analysis.metrics.PROGRESS_SCORING; tables.py --topple-scoring
 RAW_MAX, SCORING_COL = "max_progress_raw", "topple_scoring"
-COLUMNS = ("method", "fold", "task", "env", "trial", "seed", "success", "n_actions",
-           "ideal_actions", "max_progress", "progress_seq", "had_reversal", "train_steps",
-           "annotated_actions")
+COLUMNS = ROW_FIELDS   # the per-trial row's required columns (ssr.records.TrialRow)
 OPTIONAL_COLUMNS = ("had_reversal", "policy_seed", "profile")
 KEY = ("method", "fold", "task", "env", "profile", "policy_seed", "trial")
 UNKNOWN_PROFILE = "unknown"
@@ -308,22 +306,14 @@ def read_trials_file(path: Path | str, topple_scoring: Optional[str] = None) -> 
 
 
 # --- sweep directories -----------------------------------------------------------------------
-_TRIAL_RE = re.compile(r"trial_(\d+)\.mcap")
-_SEED_DIR_RE = re.compile(r"s(\d+)")
-
-
 def trial_files(root: Path) -> list[Path]:
-    """Every ``trial_<n>.mcap`` under root, outside dot-folders (``.damaged/`` ...), sorted."""
-    return sorted(p for p in root.rglob("trial_*.mcap") if _TRIAL_RE.fullmatch(p.name)
-                  and p.is_file() and not any(part.startswith(".")
-                                              for part in p.relative_to(root).parts[:-1]))
+    """Every record under root (``ssr.records.RunLayout.find``), regular files only, sorted."""
+    return [p for p in RunLayout.find(root) if p.is_file()]
 
 
 def seed_of_path(rel: Path | str) -> int:
-    """The policy seed of a record from its folders (``.../s<k>/trial_NNN.mcap``), else 0."""
-    seeds = [int(m.group(1)) for part in Path(rel).parts[:-1]
-             if (m := _SEED_DIR_RE.fullmatch(part))]
-    return seeds[-1] if seeds else 0
+    """The policy seed of a record from its folders (``RunLayout.seed_of``), else 0."""
+    return RunLayout.seed_of(rel) or 0
 
 
 def _read_index(path: Path) -> tuple[list[dict], int]:
@@ -384,11 +374,10 @@ def index_is_fresh(root: Path, rows: list[dict], trial_files: Sequence[Path]) ->
             return False
         if rel in paths:
             continue
-        m, parts = _TRIAL_RE.fullmatch(f.name), set(Path(rel).parts[:-1])
-        keys = by_trial.get(int(m.group(1)), set()) if m else set()
+        t, parts = RunLayout.trial_of(f), set(Path(rel).parts[:-1])
+        keys = by_trial.get(t, set()) if t is not None else set()
         seed = seed_of_path(rel)
-        hits = {(meth, fold, s, int(m.group(1))) for meth, fold, s in keys
-                if meth in parts and fold in parts and s == seed}
+        hits = {(meth, fold, s, t) for meth, fold, s in keys if meth in parts and fold in parts and s == seed}
         if not hits:
             return False
         matched |= hits

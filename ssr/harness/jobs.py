@@ -1,0 +1,288 @@
+"""The sweep's job loop: one checked :class:`Job` (a method, fold and policy seed over a range of
+trials) in three steps, after the policy is built.
+
+1. :func:`plan`: each trial of the range gets its record's path, the identity its summary must
+   show, its fingerprint (``ssr.harness.fingerprint``) and the state of the record already there
+   (``ssr.harness.runs.inspect``): a :class:`TrialPlan`.
+2. :func:`reconcile`: records made with other inputs stop the job, unless ``overwrite=changed``;
+   complete trials lose the claims their dead writers left, ``OUT/index.jsonl`` is brought in line
+   with their records, and the videos that ``video=first:N`` asks for are written where missing.
+3. :func:`execute`: each pending trial is claimed (another sweep may hold it), inspected again
+   (another sweep may have finished it), moved to ``OUT/.damaged/`` when damaged, run, and its row
+   upserted into the index; then the job's counts are returned.
+
+:func:`run` does the three, with the one-line failures the sweeper lists (``JobFailed``).
+:func:`job_threads` and :func:`bar_position` serve every app of the sweeper.
+"""
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Optional
+
+from omegaconf import OmegaConf
+
+from ssr.core.config import EnvCfg, Profile
+from ssr.harness.sweeper import JobFailed
+from ssr.records.schema import RunLayout
+
+if TYPE_CHECKING:  # imported late: `python -m ssr.sweep --help` and the checks before launch stay light
+    from ssr.harness.runs import RecordState
+    from ssr.methods.options import MethodOptions
+    from ssr.methods.protocol import Policy
+
+
+@dataclass
+class Job:
+    """One (method, fold, policy_seed) job, checked (``ssr.sweep.resolve``). options: the method's
+    options dataclass (``ssr.methods.method_options``)."""
+
+    method: str
+    options: MethodOptions
+    fold: str
+    policy_seed: int
+    profile: Profile
+    env: EnvCfg
+    trials: range
+    out: Path
+    overwrite: Optional[str]
+    threads: int
+    progress_bar: bool
+    video: Optional[str]
+    view: Optional[str]
+
+    @property
+    def label(self) -> str:
+        return RunLayout(self.method, self.fold, self.policy_seed, self.env.name).folder.as_posix()
+
+    def wants_video(self, trial: int) -> bool:
+        """Whether ``video=`` asks for this trial's video (the first N of the range)."""
+        from ssr.harness.hooks import parse_video
+
+        n = parse_video(self.video)
+        return bool(n) and trial - self.trials.start < n
+
+
+@dataclass
+class TrialPlan:
+    """One trial of a job. rel: the record's path relative to OUT (the index's ``path``); ident:
+    the identity fields its summary must have; inputs and fingerprint: what decides the trial and
+    its sha256; state: the record found when the job was planned."""
+
+    trial: int
+    path: Path
+    rel: str
+    ident: dict
+    inputs: dict
+    fingerprint: str
+    state: RecordState
+
+
+def _say(text: str) -> None:
+    """A line on stderr that does not break the progress bars."""
+    from tqdm import tqdm
+
+    tqdm.write(text, file=sys.stderr)
+
+
+# --------------------------------------------------------------------------------- the steps
+
+
+def plan(job: Job, policy: Policy) -> list[TrialPlan]:
+    """Every trial of ``job.trials`` with its path, identity, fingerprint and record state."""
+    from ssr.harness.fingerprint import fingerprint, trial_inputs
+    from ssr.harness.runs import inspect
+    from ssr.harness.trial import trial_path, trial_seed
+
+    common = dict(method=job.method, options=asdict(job.options), policy_seed=job.policy_seed,
+                  profile=asdict(job.profile), env=asdict(job.env), fold=job.fold,
+                  checkpoints=dict(policy.checkpoint_hashes), demos=dict(policy.demo_hashes))
+    trials = []
+    for t in job.trials:
+        inputs = trial_inputs(**common, trial=t, trial_seed=trial_seed(job.profile, job.fold, t))
+        path = trial_path(job.out, job.method, job.fold, t, job.env.name, job.policy_seed)
+        ident = {"method": job.method, "fold": job.fold, "env": job.env.name, "trial": t, "policy_seed": job.policy_seed}
+        fp = fingerprint(inputs)
+        trials.append(TrialPlan(t, path, path.relative_to(job.out).as_posix(), ident, inputs, fp,
+                                inspect(path, ident, fp)))
+    return trials
+
+
+def reconcile(job: Job, trials: list[TrialPlan]) -> dict[int, dict]:
+    """Check the planned trials against OUT and repair what complete trials need (module
+    docstring); returns the complete trials' summaries by trial index."""
+    from ssr.harness import hooks
+    from ssr.harness.claims import clear_if_stale
+    from ssr.harness.fingerprint import diff
+    from ssr.harness.runs import sync_index
+    from ssr.records import RecordError, read_trial_metadata
+
+    changed = [tp for tp in trials if tp.state.kind == "changed"]
+    if changed and job.overwrite != "changed":
+        first = changed[0]
+        try:
+            old = read_trial_metadata(first.path).get("fingerprint", {}).get("inputs")
+        except RecordError:
+            old = None
+        raise JobFailed(f"{len(changed)} of {len(trials)} trials in {first.path.parent} were made with other "
+                        f"inputs ({first.rel}: {diff(old, first.inputs)}); use a new out= to keep both, or "
+                        "overwrite=changed to redo them")
+    complete = [tp for tp in trials if tp.state.kind == "done"]
+    for tp in complete:
+        clear_if_stale(tp.path, job.out)  # a claim left by a process killed after the record was complete
+    why = sync_index(job.out, {tp.rel: tp.state.summary for tp in complete})
+    if why:
+        _say(f"{job.label}: rewrote {job.out}/index.jsonl from the records ({why})")
+    for tp in complete:
+        if job.wants_video(tp.trial) and not hooks.video_path(tp.path).exists():
+            hooks.write_video(tp.path, job.video)
+    return {tp.trial: tp.state.summary for tp in complete}
+
+
+def execute(job: Job, policy: Policy, trials: list[TrialPlan], done: dict[int, dict]) -> dict:
+    """Run every trial that was not complete when planned (module docstring), adding each finished
+    one to ``done``; returns the job's counts (:func:`run`)."""
+    from tqdm import tqdm
+
+    from ssr.harness import hooks
+    from ssr.harness.claims import holder, try_claim
+    from ssr.harness.runs import inspect, quarantine, row_of, sync_index, upsert_row
+    from ssr.harness.trial import run_trial
+
+    pending = [tp for tp in trials if tp.state.kind != "done"]
+    stats = {"ran": 0, "busy": 0, "damaged": 0, "redone": 0}
+    if not pending:
+        _say(f"{job.label}: all {len(trials)} trials complete in {job.out}, nothing to do")
+    resolved = {"method": {"name": job.method, "options": asdict(job.options)}, "policy_seed": job.policy_seed,
+                "profile": asdict(job.profile), "env": asdict(job.env), "fold": job.fold}
+    wins = sum(bool(s["success"]) for s in done.values())
+    bar = tqdm(pending, desc=job.label, unit="trial", disable=not job.progress_bar, position=bar_position(),
+               dynamic_ncols=True)
+    busy_by = set()
+    for tp in bar:
+        claim = try_claim(tp.path, job.out)
+        if claim is None:
+            stats["busy"] += 1
+            busy_by.add(holder(tp.path))
+            continue
+        with claim:
+            state = inspect(tp.path, tp.ident, tp.fingerprint)  # again, now that this process holds the trial
+            if state.kind == "done":
+                done[tp.trial] = state.summary
+                wins += bool(state.summary["success"])
+                continue
+            if state.kind == "damaged":
+                dest = quarantine(job.out, tp.path, state.detail)
+                stats["damaged"] += 1
+                _say(f"{job.label}: {tp.rel} was damaged ({state.detail}); moved to {dest.relative_to(job.out)}, "
+                     "redoing it")
+            stats["redone"] += state.kind == "changed"
+            tmp = tp.path.with_name(tp.path.name + ".tmp")
+            if tmp.is_symlink():
+                raise JobFailed(f"{tmp} is a symlink (to {os.readlink(tmp)}); refusing to write a record "
+                                "through it: remove it and resume")
+            row = run_trial(job.method, policy, job.fold, tp.trial, job.profile, job.env, tp.path, resolved,
+                            policy_seed=job.policy_seed, fingerprint={"sha256": tp.fingerprint, "inputs": tp.inputs})
+            upsert_row(job.out, row_of(row, tp.rel))
+        done[tp.trial] = row
+        stats["ran"] += 1
+        wins += bool(row["success"])
+        bar.set_postfix(success=f"{wins}/{len(done)}", last=row["end_reason"])
+        if job.wants_video(tp.trial):
+            hooks.write_video(tp.path, job.video)
+        if job.view:
+            hooks.stream(tp.path)
+    bar.close()
+    if busy_by:
+        _say(f"{job.label}: {stats['busy']} trial(s) were in progress in another sweep ({', '.join(sorted(busy_by))}); "
+             "they are not counted here")
+    sync_index(job.out)
+    _point_latest(job.out)
+    return {"label": job.label, "method": job.method, "fold": job.fold, "policy_seed": job.policy_seed,
+            "env": job.env.name, "out": str(job.out), "trials": len(trials), "complete": len(done),
+            "successes": sum(bool(s["success"]) for s in done.values()), "skipped": len(trials) - len(pending), **stats}
+
+
+def run(job: Job) -> dict:
+    """Build the job's policy, then plan, reconcile and execute. Returns a picklable dict (label,
+    method, fold, policy_seed, env, out, trials, complete, successes, ran, skipped, busy, damaged,
+    redone); raises JobFailed (one line: the sweeper lists it at the end)."""
+    from ssr.core.checkpoints import CheckpointError
+    from ssr.harness.hooks import HookError
+    from ssr.records import RecordError
+    from ssr.records.demos import DemoError
+
+    try:
+        return _run(job)
+    except JobFailed as e:
+        message = str(e)
+    except (CheckpointError, DemoError, RecordError, HookError) as e:
+        message = str(e).splitlines()[0]
+    raise JobFailed(message)
+
+
+def _run(job: Job) -> dict:
+    import torch
+
+    from ssr.methods import build_method
+
+    torch.set_num_threads(job_threads(job.threads))
+    policy = build_method(job.method, job.fold, job.profile, job.env, policy_seed=job.policy_seed, **asdict(job.options))
+    trials = plan(job, policy)
+    done = reconcile(job, trials)
+    return execute(job, policy, trials, done)
+
+
+def _point_latest(out: Path) -> None:
+    """runs/latest -> the sweep's output (what ``analysis/tables.py`` reads by default)."""
+    latest = out.parent / "latest"
+    if out.parent.name != "runs" or (latest.exists() and not latest.is_symlink()):
+        return
+    tmp = out.parent / f".latest.{os.getpid()}"
+    tmp.unlink(missing_ok=True)
+    tmp.symlink_to(out.name)
+    os.replace(tmp, latest)  # atomic, so parallel jobs cannot collide
+
+
+# ------------------------------------------------------------------ threads and progress bars
+
+
+def job_threads(requested: int) -> int:
+    """Torch threads for this job: ``requested`` when > 0; 0 = auto: ``SLURM_CPUS_PER_TASK``, else
+    the launcher's ``cpus_per_task`` (submitit), else the CPUs this process may run on (affinity)
+    divided by the launcher's parallel jobs (joblib ``n_jobs``)."""
+    if requested > 0:
+        return requested
+    slurm = os.environ.get("SLURM_CPUS_PER_TASK", "")
+    if slurm.isdigit() and int(slurm) > 0:
+        return int(slurm)
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    launcher = _launcher_cfg()
+    per_task = launcher.get("cpus_per_task")
+    if isinstance(per_task, int) and per_task > 0:
+        return min(per_task, cpus)
+    n_jobs = launcher.get("n_jobs") or 1
+    n_jobs = cpus if n_jobs < 0 else n_jobs
+    return max(1, cpus // max(1, n_jobs))
+
+
+def _launcher_cfg() -> dict:
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return OmegaConf.to_container(HydraConfig.get().launcher, resolve=True)
+    except Exception:  # not under Hydra (tests call run_job directly)
+        return {}
+
+
+def bar_position() -> int:
+    """tqdm line for this job: its index among the launcher's parallel jobs, else 0."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        n_jobs = int(_launcher_cfg().get("n_jobs") or 1)
+        return int(HydraConfig.get().job.num) % n_jobs if n_jobs > 1 else 0
+    except Exception:
+        return 0

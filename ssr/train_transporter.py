@@ -1,0 +1,140 @@
+"""Train the TransporterNet baseline on a fold's demos, as a Hydra multirun (no ``-m`` needed).
+
+    python -m baselines.transporter.train fold=row profile=cpu seed=0        # or: python -m ssr.train_transporter
+    python -m baselines.transporter.train fold=all seed=0,1,2 hydra/launcher=joblib hydra.launcher.n_jobs=2
+    python -m baselines.transporter.train fold=row steps=2000                # extend a finished run
+    python -m baselines.transporter.train --cfg job fold=row                 # one job's config; --help
+
+Each job is one (fold, seed): ``ssr.methods.transporter.train.train_fold`` trains on the fold's
+own demos with resume state in ``<run_dir>/<profile>/<fold>/s<seed>/`` and ships
+``<checkpoint_dir>/<profile>/transporter-<fold>-s<seed>.pt`` with its sidecar. The project's
+sweeper checks every job before any starts (one line, exit 2), keeps going when a job fails,
+and turns Ctrl-C into one line with the resume command; re-running resumes, and a finished run
+with as many steps is not retrained. Each finished job prints one JSON line.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional, Sequence
+
+import hydra
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig
+
+from ssr.core.config import CONF_DIR, TASKS, Profile, validate_profile
+from ssr.core.provenance import REPO
+from ssr.harness.sweeper import App, BadInput, JobFailed, typed, writable_dir
+
+PROG = "python -m baselines.transporter.train"
+SUMMARY_KEYS = ("fold", "profile", "seed", "train_steps", "annotated_actions", "final_loss", "wall_time_s", "sha256")
+
+
+@dataclass
+class TransporterTrainCfg:
+    profile: Profile = field(default_factory=Profile)
+    fold: str = "stack"
+    seed: int = 0
+    steps: Optional[int] = None       # optimiser steps; null: profile.transporter.train_steps
+    n_demos: Optional[int] = None     # null: profile.eval.n_demos
+    fresh: bool = False
+    run_dir: str = "runs/transporter"
+    checkpoint_dir: str = "checkpoints"
+    demo_dir: str = "demos"
+    progress_bar: bool = True
+
+
+ConfigStore.instance().store(name="train_transporter_schema", node=TransporterTrainCfg)
+
+
+def resolve(cfg: DictConfig) -> TransporterTrainCfg:
+    """One composed job config, typed and checked; BadInput names what is wrong."""
+    c: TransporterTrainCfg = typed(cfg, TransporterTrainCfg, PROG)
+    if c.fold == "all":
+        raise BadInput(f"fold=all reached a job: run it through `{PROG}` (its sweeper expands all)")
+    if c.fold not in TASKS:
+        raise BadInput(f"unknown fold {c.fold!r}; valid: {', '.join(TASKS)}, all")
+    try:
+        validate_profile(c.profile)
+    except ValueError as e:
+        raise BadInput(f"profile.{e}") from None
+    if c.seed < 0:
+        raise BadInput(f"seed={c.seed}: training seeds are >= 0")
+    if c.steps is not None and c.steps < 0:
+        raise BadInput(f"steps={c.steps}: must be >= 0")
+    if c.n_demos is not None and c.n_demos < 1:
+        raise BadInput(f"n_demos={c.n_demos}: need at least 1")
+    writable_dir(REPO / c.run_dir, "run_dir", "resume states")
+    writable_dir(REPO / c.checkpoint_dir, "checkpoint_dir", "the shipped checkpoints")
+    return c
+
+
+def run_job(cfg: DictConfig) -> dict:
+    """Train (or resume) one (fold, seed) and print its JSON line; returns the checkpoint's sidecar.
+    Raises BadInput or JobFailed (one line each), KeyboardInterrupt when a signal stopped it."""
+    c = resolve(cfg)
+    from ssr.core.checkpoints import read_sidecar
+    from ssr.methods.transporter.train import TransporterTrainError, train_fold
+    from ssr.records.demos import DemoError
+
+    ckpt = REPO / c.checkpoint_dir / c.profile.name / f"transporter-{c.fold}-s{c.seed}.pt"
+    steps = c.profile.transporter.train_steps if c.steps is None else c.steps
+    if ckpt.exists() and not c.fresh:
+        meta = read_sidecar(ckpt)
+        if meta.get("train_steps") == steps:   # finished with as many steps: nothing to do
+            print(json.dumps({"fold": c.fold, "profile": c.profile.name, **{k: meta.get(k) for k in SUMMARY_KEYS[2:]}}))
+            return meta
+    try:
+        res = train_fold(c.fold, c.profile, c.seed, steps, c.n_demos, c.fresh, REPO / c.run_dir,
+                         REPO / c.checkpoint_dir, REPO / c.demo_dir, c.progress_bar)
+    except (TransporterTrainError, DemoError) as e:
+        raise JobFailed(str(e).splitlines()[0]) from None
+    if not res.completed:
+        raise KeyboardInterrupt
+    meta = res.sidecar
+    print(json.dumps({"fold": c.fold, "profile": c.profile.name, **{k: meta.get(k) for k in SUMMARY_KEYS[2:]}}),
+          flush=True)
+    return meta
+
+
+def _label(cfg: DictConfig) -> str:
+    return f"{cfg.fold}/s{cfg.seed}"
+
+
+def _interrupted(jobs: Sequence[TransporterTrainCfg], t0: float) -> str:
+    """How many runs shipped their checkpoint or saved their resume state since t0, and where."""
+    def since(p: Path) -> bool:
+        return p.exists() and p.stat().st_mtime >= t0
+
+    ckpts = [REPO / j.checkpoint_dir / j.profile.name / f"transporter-{j.fold}-s{j.seed}.pt" for j in jobs]
+    resumes = [REPO / j.run_dir / j.profile.name / j.fold / f"s{j.seed}" / "resume.pt" for j in jobs]
+    done = sum(map(since, ckpts))
+    saved = sum(since(r) and not since(c) for c, r in zip(ckpts, resumes))
+    return (f"{done} of {len(jobs)} run(s) finished and {saved} more saved their resume state in this run; "
+            "each run in flight saved its state at the signal")
+
+
+APP = App(prog=PROG, config_name="train_transporter", groups=("fold", "profile"), expands=("fold",),
+          check=resolve, label=_label, summary=lambda results: None, interrupted=_interrupted)
+
+
+@hydra.main(config_path=str(CONF_DIR), config_name="train_transporter", version_base="1.3")
+def main(cfg: DictConfig) -> dict:
+    return run_job(cfg)
+
+
+def cli() -> None:
+    """Entry point (``python -m baselines.transporter.train``): names and keys are checked first
+    (one line, exit 2), then Hydra runs with the command line as given."""
+    from ssr.harness.sweeper import check_command_line
+
+    check_command_line(sys.argv[1:], APP)
+    main()
+
+
+if __name__ == "__main__":
+    from ssr.train_transporter import cli as _cli  # run as the module, not __main__ (one copy of the schema)
+
+    _cli()

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-fast sweep comparison demos pretrain bench tables clean-venv
+.PHONY: venv test test-fast lint sweep comparison demos pretrain bench tables clean-venv
 
 venv: $(STAMP)
 
@@ -24,7 +24,11 @@ $(STAMP): pyproject.toml
 TEST_JOBS ?= 2
 XDIST = -n $(TEST_JOBS) --dist load --maxschedchunk=1
 test: venv
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q -p no:cacheprovider $(XDIST)
+
+lint: venv
+	$(BIN)/ruff check .
 
 test-fast: venv
 	$(BIN)/python -m pytest -q -p no:cacheprovider $(XDIST) -m "not slow"

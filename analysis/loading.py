@@ -39,13 +39,12 @@ import math
 import sys
 import warnings
 from pathlib import Path
-from typing import Iterable, Optional, Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 import pandas as pd
 
-from analysis.metrics import (MAX_PROGRESS, PROGRESS_SCORING, detect_reversal, parse_progress_seq,
-                              scored_max_progress)
+from analysis.metrics import MAX_PROGRESS, PROGRESS_SCORING, detect_reversal, parse_progress_seq, scored_max_progress
 from ssr.records import ROW_FIELDS, RunLayout
 
 DEFAULT_SCORING = "original"    # analysis.metrics.PROGRESS_SCORING; tables.py --topple-scoring
@@ -101,8 +100,8 @@ def _as_bool(s: pd.Series, col: str, source: str, allow_missing: bool = False) -
     return out
 
 
-def _as_int(s: pd.Series, col: str, source: str, lo: Optional[int] = None,
-            hi: Optional[int] = None) -> pd.Series:
+def _as_int(s: pd.Series, col: str, source: str, lo: int | None = None,
+            hi: int | None = None) -> pd.Series:
     num = pd.to_numeric(s, errors="coerce")
     if pd.api.types.is_integer_dtype(num) and not pd.api.types.is_bool_dtype(num):
         ok = pd.Series(True, index=s.index)  # exact: large seeds must not pass through float
@@ -142,7 +141,7 @@ def _as_seq(s: pd.Series, source: str) -> pd.Series:
 
 
 def validate_trials(df: pd.DataFrame, source: str = "trials",
-                    topple_scoring: Optional[str] = None) -> pd.DataFrame:
+                    topple_scoring: str | None = None) -> pd.DataFrame:
     """Check and normalise per-trial rows; returns a new frame (extra columns are kept).
 
     Raises TrialDataError naming missing columns, bad values, rows whose progress_seq length
@@ -229,7 +228,7 @@ def _initial(out: pd.DataFrame) -> pd.Series:
     return start.map(lambda v: None if pd.isna(v) else int(v)).astype(object)
 
 
-def _score_progress(out: pd.DataFrame, topple: pd.Series, rule: Optional[str], source: str) -> None:
+def _score_progress(out: pd.DataFrame, topple: pd.Series, rule: str | None, source: str) -> None:
     """Set max_progress to each row's scored progress (``analysis.metrics.scored_max_progress``)
     from its record value (``max_progress_raw``), its progress_seq and success.
 
@@ -281,7 +280,7 @@ def _fix_reversals(out: pd.DataFrame, source: str) -> None:
 
 
 # --- external tables -------------------------------------------------------------------------
-def read_trials_file(path: Path | str, topple_scoring: Optional[str] = None) -> pd.DataFrame:
+def read_trials_file(path: Path | str, topple_scoring: str | None = None) -> pd.DataFrame:
     """Read and validate a CSV or parquet table of per-trial rows (``topple_scoring``: as
     :func:`validate_trials`)."""
     p = Path(path)
@@ -460,7 +459,7 @@ def default_runs_dir(cwd: Path | str = ".") -> Path:
 
 def load_trials(runs_dirs: Iterable[Path | str] = (),
                 trials_files: Iterable[Path | str] = (),
-                topple_scoring: Optional[str] = None) -> pd.DataFrame:
+                topple_scoring: str | None = None) -> pd.DataFrame:
     """All trial rows from sweep directories and external tables, validated together.
 
     topple_scoring: the progress-scoring rule (:func:`validate_trials`; None: the default).

@@ -51,7 +51,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
-from typing import Callable, Mapping, Optional, Sequence, Union
+from typing import Callable, Mapping, Sequence, Union
 
 import numpy as np
 from scipy.stats import binomtest, bootstrap
@@ -155,7 +155,7 @@ PROGRESS_SCORING = ("original", "project")
 
 
 def scored_max_progress(rule: str, task: str, progress_seq: Sequence[int], success: bool,
-                        raw_max: int, initial: Optional[int] = None, toppled: bool = False) -> int:
+                        raw_max: int, initial: int | None = None, toppled: bool = False) -> int:
     """The progress a trial is scored with (one of ``max_progress``'s readings).
 
     progress_seq: the progress after each action; raw_max: the recorded maximum (the initial
@@ -187,7 +187,7 @@ def scored_max_progress(rule: str, task: str, progress_seq: Sequence[int], succe
     return best
 
 
-def detect_reversal(progress_seq: SeqLike, initial: Optional[int] = None) -> bool:
+def detect_reversal(progress_seq: SeqLike, initial: int | None = None) -> bool:
     """True when progress drops from one action to the next (any drop is a reversal).
 
     progress_seq holds the progress after each action; ``initial`` (the progress before the
@@ -199,7 +199,7 @@ def detect_reversal(progress_seq: SeqLike, initial: Optional[int] = None) -> boo
     return any(b < a for a, b in zip(seq, seq[1:]))
 
 
-def recovery(success: Sequence[bool], had_reversal: Sequence[bool], task: str) -> Optional[float]:
+def recovery(success: Sequence[bool], had_reversal: Sequence[bool], task: str) -> float | None:
     """Successes among trials with a reversal / trials with a reversal.
 
     None for unstack (no notion of recovery) and when no trial reversed.
@@ -290,7 +290,7 @@ def ratio(num: np.ndarray, den: np.ndarray) -> float:
 
 def metric_cells(metric: str, task: str, success: Sequence[bool], n_actions: Sequence[int],
                  ideal: Sequence[int], max_progress: Sequence[int],
-                 had_reversal: Sequence[bool]) -> Optional[Terms]:
+                 had_reversal: Sequence[bool]) -> Terms | None:
     """Per-trial (num, den) of the registered metric named ``metric`` (:data:`METRICS`), one
     entry per given trial, (n,) each.
 
@@ -309,7 +309,7 @@ def metric_cells(metric: str, task: str, success: Sequence[bool], n_actions: Seq
 
 def metric_terms(metric: str, task: str, success: Sequence[bool], n_actions: Sequence[int],
                  ideal: Sequence[int], max_progress: Sequence[int],
-                 had_reversal: Sequence[bool]) -> Optional[Terms]:
+                 had_reversal: Sequence[bool]) -> Terms | None:
     """The (num, den) per-trial arrays whose ratio of sums is ``metric``: the trials of
     :func:`metric_cells` that count (den > 0; for recovery the reversed ones), (n,) with n >= 1.
     """
@@ -446,7 +446,7 @@ def _crossed_bootstrap(cubes: list[np.ndarray], est: float, confidence: float, n
     return est, min(float(lo), est), max(float(hi), est), float(reps.std(ddof=1))
 
 
-def seed_sd(values: Sequence[Optional[float]]) -> float:
+def seed_sd(values: Sequence[float | None]) -> float:
     """Sample SD (ddof=1) of the finite per-seed values; NaN with fewer than two."""
     v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
     return float(v.std(ddof=1)) if v.size > 1 else math.nan
@@ -572,10 +572,10 @@ class Metric:
     """
     name: str
     label: str
-    terms: Callable[[Trials, str], Optional[Terms]]
+    terms: Callable[[Trials, str], Terms | None]
     interval: Callable[["Metric", Cell], Estimate] = bootstrap_estimate
-    ci: Optional[str] = ""
-    se: Optional[str] = None
+    ci: str | None = ""
+    se: str | None = None
     counts: tuple[tuple[str, Callable[[Trials], int]], ...] = ()
     short: str = ""
     shown: str = "{value}{interval}"
@@ -583,7 +583,7 @@ class Metric:
     missing: str = ""
     not_for: frozenset[str] = frozenset()
 
-    def __call__(self, trials: Trials, task: str) -> Optional[Terms]:
+    def __call__(self, trials: Trials, task: str) -> Terms | None:
         """Per-trial (num, den) of one seed's trials of ``task`` (``terms``)."""
         return self.terms(trials, task)
 
@@ -612,7 +612,7 @@ class Metric:
                 out.append(align_by_scene(have))
         return out
 
-    def seed_values(self, cell: Cell) -> dict[int, Optional[float]]:
+    def seed_values(self, cell: Cell) -> dict[int, float | None]:
         """{seed: the mean over the tasks it ran of its ratio} for every seed of the cell, in
         order; None where the metric is defined for none of them."""
         out = {}
@@ -656,7 +656,7 @@ def _progress_terms(trials: Trials, task: str) -> Terms:
     return p / MAX_PROGRESS, np.ones(p.size)
 
 
-def _recovery_terms(trials: Trials, task: str) -> Optional[Terms]:
+def _recovery_terms(trials: Trials, task: str) -> Terms | None:
     s = _bool_array(trials["success"], "success")
     r = _bool_array(trials["had_reversal"], "had_reversal")
     if recovery(s, r, task) is None:

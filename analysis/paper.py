@@ -18,8 +18,6 @@ Good Robot row's count is unknown.
 """
 from __future__ import annotations
 
-from typing import Optional
-
 # Row order of every table and figure: the paper's methods as in its tables, then ours.
 METHOD_ORDER = ("transporter", "ssr_l2cd", "ssr_ccd", "ssr_l2cd_ft", "ssr_ccd_ft", "spot_q", "oracle",
                 "random")
@@ -44,20 +42,20 @@ SIM_TRIALS_PER_TASK = 50
 REAL_TRIALS_PER_TASK = 10
 
 
-def _row(keys: tuple[str, ...], **values: Optional[float]) -> dict[str, Optional[float]]:
+def _row(keys: tuple[str, ...], **values: float | None) -> dict[str, float | None]:
     unknown = set(values) - set(keys)
     if unknown:
         raise KeyError(f"not a paper metric: {sorted(unknown)}")
     return {k: values.get(k) for k in keys}
 
 
-def _t2(success: float, progress: float, recovery: Optional[float]) -> dict[str, Optional[float]]:
+def _t2(success: float, progress: float, recovery: float | None) -> dict[str, float | None]:
     return _row(TABLE2_KEYS, trials=SIM_TRIALS_PER_TASK, success_rate=success,
                 progress=progress, recovery=recovery)
 
 
 # Table 2 (Sec. C.3 text): (method, task) -> values. Efficiency and SE are not in the text.
-TABLE2: dict[tuple[str, str], dict[str, Optional[float]]] = {
+TABLE2: dict[tuple[str, str], dict[str, float | None]] = {
     ("ssr_ccd", "stack"): _t2(0.24, 0.75, 0.24),
     ("ssr_l2cd", "stack"): _t2(0.00, 0.51, 0.00),
     ("transporter", "stack"): _t2(0.12, 0.51, 0.12),
@@ -73,7 +71,7 @@ TABLE2: dict[tuple[str, str], dict[str, Optional[float]]] = {
 }
 
 # Table 4: method -> averages over the four folds, costs and the four efficiency columns.
-TABLE4: dict[str, dict[str, Optional[float]]] = {
+TABLE4: dict[str, dict[str, float | None]] = {
     "transporter": _row(
         TABLE4_KEYS, trials=4 * SIM_TRIALS_PER_TASK, success_rate=0.30, action_efficiency=0.35,
         progress=0.50, progress_se=0.03, recovery=0.08, train_steps=40_000, annotated_actions=12,
@@ -98,13 +96,13 @@ TABLE4: dict[str, dict[str, Optional[float]]] = {
 
 
 def _t5(success: float, eff: float, progress: float, se: float,
-        recovery: Optional[float]) -> dict[str, Optional[float]]:
+        recovery: float | None) -> dict[str, float | None]:
     return _row(TABLE5_KEYS, trials=REAL_TRIALS_PER_TASK, success_rate=success,
                 action_efficiency=eff, progress=progress, progress_se=se, recovery=recovery)
 
 
 # Table 5 (real robot, SSR-CCD): task (or "average") -> values.
-TABLE5: dict[str, dict[str, Optional[float]]] = {
+TABLE5: dict[str, dict[str, float | None]] = {
     "stack": _t5(0.30, 0.25, 0.80, 0.05, 0.22),
     "unstack": _t5(0.90, 0.86, 0.97, 0.03, None),
     "row": _t5(0.30, 0.28, 0.77, 0.07, 0.66),
@@ -114,17 +112,17 @@ TABLE5: dict[str, dict[str, Optional[float]]] = {
 TABLE5["average"]["trials"] = 4 * REAL_TRIALS_PER_TASK
 
 
-def table2_values(method: str, task: str) -> dict[str, Optional[float]]:
+def table2_values(method: str, task: str) -> dict[str, float | None]:
     """The paper's Table 2 values for one cell (all None when the paper has none)."""
     return dict(TABLE2.get((method, task), dict.fromkeys(TABLE2_KEYS)))
 
 
-def table4_values(method: str) -> dict[str, Optional[float]]:
+def table4_values(method: str) -> dict[str, float | None]:
     """The paper's Table 4 row for one method (all None when the paper has none)."""
     return dict(TABLE4.get(method, dict.fromkeys(TABLE4_KEYS)))
 
 
-def table5_values(task: str) -> dict[str, Optional[float]]:
+def table5_values(task: str) -> dict[str, float | None]:
     """The paper's Table 5 row for a task or "average" (all None when unknown)."""
     return dict(TABLE5.get(task, dict.fromkeys(TABLE5_KEYS)))
 

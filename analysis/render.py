@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Callable, Optional, Sequence
+from typing import Callable, Sequence
 
 import pandas as pd
 
@@ -55,7 +55,7 @@ def _f(v: object, spec: str = ".2f") -> str:
     return f"{v:.3g}" if spec == "g" else format(v, spec)
 
 
-def _vs(row: dict, key: str, fmt: Callable[[object], str], se: Optional[str] = None) -> str:
+def _vs(row: dict, key: str, fmt: Callable[[object], str], se: str | None = None) -> str:
     """The text after our ``key``: " (paper P, Δ D)", P +- the paper's ``se`` if it has one."""
     p = row.get(f"paper_{key}")
     if not _finite(p):

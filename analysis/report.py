@@ -26,7 +26,7 @@ import re
 import sys
 import warnings
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Sequence
 
 import numpy as np
 import pandas as pd
@@ -42,7 +42,7 @@ FILTERS = ("method", "fold", "env", "profile", "policy_seed", "success")
 
 
 # --- per-trial media -------------------------------------------------------------------------
-def record_path(row: dict) -> Optional[Path]:
+def record_path(row: dict) -> Path | None:
     """The row's MCAP record on disk (its "path" under its sweep folder), or None."""
     rel, src = row.get("path"), row.get("source")
     if not isinstance(rel, str) or not rel:
@@ -53,7 +53,7 @@ def record_path(row: dict) -> Optional[Path]:
     return p if p.is_file() else None
 
 
-def beside(record: Path, ext: str) -> Optional[Path]:
+def beside(record: Path, ext: str) -> Path | None:
     """``<record>.<ext>`` or ``<stem>.<ext>`` next to a record, whichever exists."""
     for p in (record.with_name(record.name + ext), record.with_suffix(ext)):
         if p.is_file():
@@ -76,7 +76,7 @@ def thumbnail(color: np.ndarray, px: int) -> str:
     return png_data_uri(buf.getvalue())
 
 
-def tie_rate(decisions: Sequence[dict]) -> Optional[float]:
+def tie_rate(decisions: Sequence[dict]) -> float | None:
     """Fraction of the decisions that record ``n_tied`` whose n_tied is above one (None if none)."""
     ties = [int(d["n_tied"]) for d in decisions if isinstance(d.get("n_tied"), (int, float))]
     return float(np.mean([t > 1 for t in ties])) if ties else None
@@ -101,7 +101,7 @@ def trial_media(record: Path, px: int) -> dict:
 
 
 # --- HTML pieces -----------------------------------------------------------------------------
-def _link(target: Optional[Path], out: Path, label: str, title: str = "") -> str:
+def _link(target: Path | None, out: Path, label: str, title: str = "") -> str:
     if target is None:
         return ""
     href = Path(os.path.relpath(target.resolve(), out.resolve())).as_posix()
@@ -295,7 +295,7 @@ profiles: the fraction of runs (task x policy seed) whose success rate exceeds e
 """
 
 
-def _parse(argv: Optional[Sequence[str]]) -> argparse.Namespace:
+def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("runs_dirs", nargs="*", type=Path, help="sweep directories")
     ap.add_argument("--trials", action="append", default=[], type=Path,
@@ -309,7 +309,7 @@ def _parse(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     args = _parse(argv)
     if not 8 <= args.thumb_px <= 512:
         print(f"error: --thumb-px {args.thumb_px} is outside 8..512", file=sys.stderr)

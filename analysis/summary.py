@@ -26,7 +26,6 @@ tasks. Either may hold several policy seeds (training runs). Values (``analysis.
 from __future__ import annotations
 
 import math
-from typing import Optional
 
 import pandas as pd
 
@@ -46,7 +45,7 @@ def summary_columns() -> tuple[str, ...]:
             + COST_COLUMNS + SEED_COLUMNS)
 
 
-def _nan_none(v: float) -> Optional[float]:
+def _nan_none(v: float) -> float | None:
     return None if v is None or not math.isfinite(v) else float(v)
 
 

@@ -30,13 +30,21 @@ import math
 import sys
 import warnings
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Sequence
 
 import pandas as pd
 
 from analysis import metrics, orderings, paper, render, summary
-from analysis.loading import (DEFAULT_SCORING, AnalysisWarning, TrialDataError, UNKNOWN_PROFILE,
-                              default_runs_dir, load_trials, validate_trials, warn)
+from analysis.loading import (
+    DEFAULT_SCORING,
+    UNKNOWN_PROFILE,
+    AnalysisWarning,
+    TrialDataError,
+    default_runs_dir,
+    load_trials,
+    validate_trials,
+    warn,
+)
 
 METHOD_ORDER = paper.METHOD_ORDER
 TASK_ORDER = ("stack", "unstack", "row", "vertical_square", "average")
@@ -103,7 +111,7 @@ def setting_label(env: str) -> str:
     return "sim-to-real proxy" if env == "shifted" else "real"
 
 
-def build_table5(trials: pd.DataFrame, table2: Optional[pd.DataFrame] = None) -> pd.DataFrame:
+def build_table5(trials: pd.DataFrame, table2: pd.DataFrame | None = None) -> pd.DataFrame:
     """SSR-CCD per task and averaged, on every env other than sim, next to Table 5."""
     trials = validate_trials(trials)
     t2 = build_table2(trials) if table2 is None else table2
@@ -177,7 +185,7 @@ def _warn_unpaired(a: str, b: str, A: pd.DataFrame, B: pd.DataFrame, pairs: pd.D
              "test (different policy seeds or trial ranges)")
 
 
-def profile_warning(tables: dict[str, pd.DataFrame]) -> Optional[str]:
+def profile_warning(tables: dict[str, pd.DataFrame]) -> str | None:
     """One line when rows of a recorded profile other than "paper" sit next to paper values."""
     names = set()
     for n in ("table2", "table4", "table5"):
@@ -201,7 +209,7 @@ def build_all(trials: pd.DataFrame) -> dict[str, pd.DataFrame]:
             "comparisons": paired_comparisons(trials), "orderings": orderings.build_orderings(trials)}
 
 
-def _parse(argv: Optional[Sequence[str]]) -> argparse.Namespace:
+def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("runs_dirs", nargs="*", type=Path, help="sweep directories")
     ap.add_argument("--trials", action="append", default=[], type=Path,
@@ -216,7 +224,7 @@ def _parse(argv: Optional[Sequence[str]]) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
-def output_dir_error(out: Path) -> Optional[str]:
+def output_dir_error(out: Path) -> str | None:
     """Why ``out`` cannot take output files (None when it can: created if missing)."""
     if out.exists() and not out.is_dir():
         return f"--out {out} is a file, not a folder; pass a folder (it is created if missing)"
@@ -233,8 +241,8 @@ def output_dir_error(out: Path) -> Optional[str]:
     return None
 
 
-def load_or_explain(dirs: list[Path], trials_files: list[Path], topple_scoring: Optional[str] = None
-                    ) -> tuple[Optional[pd.DataFrame], int]:
+def load_or_explain(dirs: list[Path], trials_files: list[Path], topple_scoring: str | None = None
+                    ) -> tuple[pd.DataFrame | None, int]:
     """(trial rows, 0), or (None, exit code) after one line on stderr."""
     try:
         trials = load_trials(dirs, trials_files, topple_scoring=topple_scoring)
@@ -249,7 +257,7 @@ def load_or_explain(dirs: list[Path], trials_files: list[Path], topple_scoring: 
     return trials, 0
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     args = _parse(argv)
     dirs = list(args.runs_dirs) or ([] if args.trials else [default_runs_dir()])
     if args.out is not None and (msg := output_dir_error(args.out)):

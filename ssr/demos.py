@@ -8,10 +8,12 @@ The files and their checks are the demo dataset, ``ssr.records.demos``.
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 from ssr.core.config import TASKS, Profile, check_task, load_profile
 from ssr.core.geometry import PRIMITIVES
+from ssr.core.keyvalue import UsageError, at_least, key_values
 from ssr.core.types import Action
 from ssr.records.demos import DEMO_DIR, PAIRS, Demo, DemoError, DemoStep, demo_path, save_demo
 from ssr.world.tasks import TASK_SPECS
@@ -136,57 +138,49 @@ class ClickRecorder:
 
 
 # ------------------------------------------------------------------------------ CLI
-def _parse(argv: list[str]) -> tuple[list[str], dict[str, str]]:
-    pos, kw = [], {}
-    for a in argv:
-        if "=" in a:
-            k, v = a.split("=", 1)
-            kw[k] = v
-        else:
-            pos.append(a)
-    unknown = set(kw) - {"task", "n", "profile", "seed", "out"}
-    if unknown:
-        raise SystemExit(f"error: unknown option(s) {sorted(unknown)}; valid: task=, n=, profile=, seed=, out=")
-    return pos, kw
+@dataclass
+class DemosArgs:
+    """``python -m ssr.demos [record] key=value ...`` (``ssr.core.keyvalue``)."""
 
-
-def _int(kw: dict[str, str], key: str, default: int, lo: int) -> int:
-    try:
-        value = int(kw.get(key, default))
-    except ValueError:
-        raise SystemExit(f"error: {key}={kw[key]!r} is not an integer") from None
-    if value < lo:
-        raise SystemExit(f"error: {key}={value}: must be >= {lo}")
-    return value
+    task: str = "all"            # a task, or all
+    n: int | None = None      # demos per task (default: the profile's eval.n_demos); record: the index
+    profile: str = "cpu"
+    seed: int | None = None   # record: the scene seed (default: the demo seed range's last)
+    out: str | None = None    # the demo folder (default: demos/)
 
 
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
-    pos, kw = _parse(sys.argv[1:] if argv is None else argv)
+    try:
+        pos, args = key_values(sys.argv[1:] if argv is None else argv, DemosArgs)
+        at_least("n", args.n, 0 if pos == ["record"] else 1)
+        at_least("seed", args.seed, 0)
+    except UsageError as e:
+        raise SystemExit(f"error: {e}") from None
     if pos not in ([], ["record"]):
         raise SystemExit(f"error: unknown command {' '.join(pos)!r}; use `python -m ssr.demos task=... n=...` or "
                          "`python -m ssr.demos record task=...`")
     try:
-        profile = load_profile(kw.get("profile", "cpu"))
-        task_arg = kw.get("task", "all")
-        tasks = list(TASKS) if task_arg == "all" else [check_task(task_arg)]
+        profile = load_profile(args.profile)
+        tasks = list(TASKS) if args.task == "all" else [check_task(args.task)]
     except ValueError as e:
         raise SystemExit(f"error: {str(e).splitlines()[0]}" + (", all" if "unknown task" in str(e) else "")) from None
-    root = Path(kw.get("out", DEMO_DIR))
+    root = Path(args.out) if args.out is not None else DEMO_DIR
     if root.exists() and not root.is_dir():
         raise SystemExit(f"error: out={root} is a file; give a folder")
-    if pos[:1] == ["record"]:
-        rec = ClickRecorder(tasks[0], profile, _int(kw, "seed", profile.eval.demo_seed_base + 999, 0))
+    if pos == ["record"]:
+        rec = ClickRecorder(tasks[0], profile, profile.eval.demo_seed_base + 999 if args.seed is None else args.seed)
         demo = rec.run_gui()
-        path = save_demo(demo, demo_path(demo.task, profile.name, _int(kw, "n", 0, 0), root), profile)
+        path = save_demo(demo, demo_path(demo.task, profile.name, args.n or 0, root), profile)
         print(path)
         return 0
-    n = _int(kw, "n", profile.eval.n_demos, 1)
+    n = profile.eval.n_demos if args.n is None else args.n
     for task in tqdm(tasks, desc="demos", unit="task"):
         for i, demo in enumerate(scripted_demos(task, profile, n)):
             path = save_demo(demo, demo_path(task, profile.name, i, root), profile)
-            tqdm.write(f"{path}  seed={demo.seed} variant={demo.variant} progress={[s.progress_after for s in demo.steps]}")
+            progress = [s.progress_after for s in demo.steps]
+            tqdm.write(f"{path}  seed={demo.seed} variant={demo.variant} progress={progress}")
     return 0
 
 

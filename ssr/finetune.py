@@ -17,7 +17,6 @@ finished base policy prints one JSON line.
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Optional, Sequence
@@ -26,9 +25,9 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from ssr.core.config import CONF_DIR, TASKS, Profile, validate_profile
+from ssr.core.config import CONF_DIR, TASKS, Profile
+from ssr.harness.sweeper import App, BadInput, JobFailed, check_name, check_profile, run_command_line, typed
 from ssr.methods.spotq.finetune import FinetuneRecipe
-from ssr.harness.sweeper import App, BadInput, JobFailed, typed
 
 
 @dataclass
@@ -50,8 +49,8 @@ ConfigStore.instance().store(name="finetune_schema", node=FinetuneJobCfg)
 
 def final_frame(path: Path):
     """(colour, depth stack) of a demo file's frame after its last action, or None if absent."""
-    from ssr.records.demos import depth_stack
     from ssr.records import read_trial
+    from ssr.records.demos import depth_stack
 
     rec = read_trial(path)
     colors, heights = rec.images["/live/color"], rec.images["/live/depth"]
@@ -68,9 +67,9 @@ def finetune_base(base: str, fold: str, profile: Profile, seed: int, recipe: Fin
     import torch
 
     from ssr.core.checkpoints import CheckpointError, git_commit, read_sidecar, save_checkpoint, sha256_file
-    from ssr.records.demos import demo_path, load_demos
     from ssr.methods.spotq import finetune as ft
     from ssr.methods.spotq.policy import checkpoint_path, load_spotq, spotq_payload
+    from ssr.records.demos import demo_path, load_demos
 
     paths = [demo_path(fold, profile.name, i, demo_dir) for i in range(profile.eval.n_demos)]
     demos = load_demos(fold, profile.name, profile.eval.n_demos, demo_dir)
@@ -114,14 +113,8 @@ def _rel(p: Path) -> str:
 
 def check(job: FinetuneJobCfg) -> FinetuneJobCfg:
     """The checks of one (fold, seed) job; BadInput names what is wrong."""
-    if job.fold == "all":
-        raise BadInput("fold=all reached a job: run it through `python -m ssr.finetune` (its sweeper expands all)")
-    if job.fold not in TASKS:
-        raise BadInput(f"unknown fold {job.fold!r}; valid: {', '.join(TASKS)}, all")
-    try:
-        validate_profile(job.profile)
-    except ValueError as e:
-        raise BadInput(f"profile.{e}") from None
+    check_name("fold", job.fold, TASKS, "python -m ssr.finetune")
+    check_profile(job.profile)
     try:
         _recipe(job).validate()
     except ValueError as e:
@@ -154,9 +147,9 @@ def run_job(cfg: DictConfig | FinetuneJobCfg) -> list[dict]:
     import torch
 
     from ssr.core.checkpoints import REPO, CheckpointError
-    from ssr.records.demos import DemoError
-    from ssr.methods import other_tasks
     from ssr.harness.jobs import job_threads
+    from ssr.methods import other_tasks
+    from ssr.records.demos import DemoError
 
     job = check(cfg) if isinstance(cfg, FinetuneJobCfg) else resolve(cfg)
     recipe = _recipe(job).validate()
@@ -200,12 +193,8 @@ def main(cfg: DictConfig) -> list[dict]:
 
 
 def cli() -> None:
-    """Entry point (``python -m ssr.finetune``): names and keys are checked first (one line, exit 2),
-    then Hydra runs with the command line as given."""
-    from ssr.harness.sweeper import check_command_line
-
-    check_command_line(sys.argv[1:], APP)
-    main()
+    """Entry point (``python -m ssr.finetune``; ``run_command_line``)."""
+    run_command_line(APP, main)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,6 @@ its last resume state; a finished run is not retrained. Each finished job prints
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Optional, Sequence
@@ -32,9 +31,18 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from ssr.core.config import CONF_DIR, TASKS, Profile, validate_profile
+from ssr.core.config import CONF_DIR, TASKS, Profile
 from ssr.core.provenance import REPO
-from ssr.harness.sweeper import App, BadInput, JobFailed, typed, writable_dir
+from ssr.harness.sweeper import (
+    App,
+    BadInput,
+    JobFailed,
+    check_name,
+    check_profile,
+    run_command_line,
+    typed,
+    writable_dir,
+)
 from ssr.world.tasks import TASK_SPECS, TaskCfg
 
 PROG = "python -m ssr.pretrain"
@@ -68,7 +76,7 @@ class PretrainJob:
     run_dir: Path           # <run_dir>/<profile>/<task>/s<seed>: resume.pt, learning_curve.csv/png
     checkpoint_dir: Path    # root of the shipped checkpoints: <checkpoint_dir>/<profile>/spotq-<task>-s<seed>.pt
     device: str
-    threads: Optional[int]  # None: profile.spotq.threads; 0: auto (ssr.sweep.job_threads)
+    threads: int | None     # None: profile.spotq.threads; 0: auto (ssr.sweep.job_threads)
     progress_bar: bool
 
     @property
@@ -86,19 +94,13 @@ def resolve(cfg: DictConfig) -> PretrainJob:
     """Check one job's composed config and return it typed; BadInput names what is wrong."""
     c: PretrainCfg = typed(cfg, PretrainCfg, PROG)
     task = c.task.name
-    if task == "all":
-        raise BadInput(f"task=all reached a job: run it through `{PROG}` (its sweeper expands all)")
-    if task not in TASKS:
-        raise BadInput(f"unknown task {task!r}; valid: {', '.join(TASKS)}, all")
+    check_name("task", task, TASKS, PROG)
     info = TASK_SPECS[task]
     for key in ("ideal_actions", "place_dilation_m", "place_release_m"):
         if getattr(c.task, key) != getattr(info, key):
             raise BadInput(f"task.{key}={getattr(c.task, key)}: task metadata comes from conf/task/{task}.yaml, "
                            "which every app reads (masks, scores); change it there, not on the command line")
-    try:
-        validate_profile(c.profile)
-    except ValueError as e:
-        raise BadInput(f"profile.{e}") from None
+    check_profile(c.profile)
     if c.seed < 0:
         raise BadInput(f"seed={c.seed}: training seeds are >= 0")
     if c.device not in DEVICES and not c.device.startswith("cuda:"):
@@ -120,8 +122,8 @@ def run_job(cfg: DictConfig) -> dict:
     shipped checkpoint's sidecar. Raises BadInput or JobFailed (one line each)."""
     job = resolve(cfg)
     from ssr.core.checkpoints import CheckpointError
-    from ssr.methods.spotq.trainer import ResumeError, pretrain
     from ssr.harness.jobs import bar_position, job_threads
+    from ssr.methods.spotq.trainer import ResumeError, pretrain
 
     threads = job_threads(job.threads if job.threads is not None else job.profile.spotq.threads)
     profile = replace(job.profile, spotq=replace(job.profile.spotq, threads=threads))  # the trainer sets it
@@ -165,12 +167,8 @@ def main(cfg: DictConfig) -> dict:
 
 
 def cli() -> None:
-    """Entry point (``python -m ssr.pretrain``, ``ssr-pretrain``): names and keys are checked first
-    (one line, exit 2), then Hydra runs with the command line as given."""
-    from ssr.harness.sweeper import check_command_line
-
-    check_command_line(sys.argv[1:], APP)
-    main()
+    """Entry point (``python -m ssr.pretrain``, ``ssr-pretrain``; ``run_command_line``)."""
+    run_command_line(APP, main)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,6 @@ loop is ``ssr.harness.jobs``.
 """
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional, Sequence
@@ -29,11 +28,21 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig
 
-from ssr.core.config import CONF_DIR, TASKS, EnvCfg, Profile, validate_profile
-from ssr.records.schema import RunLayout
+from ssr.core.config import CONF_DIR, TASKS, EnvCfg, Profile
 from ssr.harness.jobs import Job, bar_position, job_threads  # noqa: F401 (re-exported)
-from ssr.harness.sweeper import (App, BadInput, JobFailed, choices, default_choice, group_values,  # noqa: F401 (re-exported)
-                                 typed, writable_dir)
+from ssr.harness.sweeper import (  # noqa: F401 (re-exported)
+    App,
+    BadInput,
+    JobFailed,
+    check_profile,
+    choices,
+    default_choice,
+    group_values,
+    run_command_line,
+    typed,
+    writable_dir,
+)
+from ssr.records.schema import RunLayout
 
 SEED_RANGES = ("seed_base", "val_seed_base", "demo_seed_base")
 
@@ -85,7 +94,7 @@ def _check_seed_ranges(profile: Profile) -> None:
                                "test, validation and demo scenes would share seeds")
 
 
-def _legacy_records(out: Path, method: str, fold: str, env: str) -> Optional[Path]:
+def _legacy_records(out: Path, method: str, fold: str, env: str) -> Path | None:
     """A record in the layout before policy seeds (OUT/<method>/<fold>/[<env>/]trial_NNN.mcap)."""
     old = out / method / fold / ("" if env == "sim" else env)
     return next(iter(sorted(old.glob("trial_*.mcap"))), None)
@@ -101,7 +110,8 @@ def resolve(cfg: DictConfig) -> Job:
     schema: SweepCfg = typed(cfg, SweepCfg, "python -m ssr.sweep")
     method, fold = schema.method.name, schema.fold
     if method == "all" or fold == "all":
-        raise BadInput("method=all / fold=all reached a job: run it through `python -m ssr.sweep` (its sweeper expands all)")
+        raise BadInput("method=all / fold=all reached a job: "
+                       "run it through `python -m ssr.sweep` (its sweeper expands all)")
     if method not in METHODS:
         raise BadInput(f"unknown method {method!r}; valid: {', '.join(METHODS)}, all")
     if fold not in TASKS:
@@ -110,10 +120,7 @@ def resolve(cfg: DictConfig) -> Job:
         options = method_options(method, schema.method.options)
     except OptionsError as e:
         raise BadInput(str(e)) from None
-    try:
-        validate_profile(schema.profile)
-    except ValueError as e:
-        raise BadInput(f"profile.{e}") from None
+    check_profile(schema.profile)
     _check_seed_ranges(schema.profile)
     n = schema.trials if schema.trials is not None else schema.profile.eval.trials
     if n < 1:
@@ -121,8 +128,10 @@ def resolve(cfg: DictConfig) -> Job:
     if schema.first_trial < 0:
         raise BadInput(f"first_trial={schema.first_trial}: trial indices start at 0")
     if schema.first_trial + n > MAX_TRIALS:
-        raise BadInput(f"first_trial + trials = {schema.first_trial + n} > {MAX_TRIALS}: trial indices are 0..{MAX_TRIALS - 1} "
-                       f"(fold f's scenes are seed_base + {MAX_TRIALS} f + trial; a larger index would reuse another fold's)")
+        raise BadInput(f"first_trial + trials = {schema.first_trial + n} > {MAX_TRIALS}: "
+                       f"trial indices are 0..{MAX_TRIALS - 1} "
+                       f"(fold f's scenes are seed_base + {MAX_TRIALS} f + trial; "
+                       "a larger index would reuse another fold's)")
     if schema.policy_seed < 0:
         raise BadInput(f"policy_seed={schema.policy_seed}: training seeds are >= 0")
     if schema.threads < 0:
@@ -198,7 +207,8 @@ def summary_table(results: Sequence[dict]) -> str:
     seeds = {r["policy_seed"] for r in results}
     cells: dict[str, dict[str, str]] = {}
     for r in results:
-        row = r["method"] + (f" s{r['policy_seed']}" if len(seeds) > 1 else "") + ("" if r["env"] == "sim" else f" {r['env']}")
+        row = (r["method"] + (f" s{r['policy_seed']}" if len(seeds) > 1 else "")
+               + ("" if r["env"] == "sim" else f" {r['env']}"))
         k, n = r["successes"], r["complete"]
         text = f"{k}/{n}" + (" [{:.2f}, {:.2f}]".format(*wilson_interval(k, n)) if n else "")
         if n < r["trials"]:
@@ -221,7 +231,7 @@ def _interrupted(jobs: Sequence[Job], t0: float) -> str:
             "(a trial in flight is redone)")
 
 
-def _unlearned_at_seed_0(job: list[str]) -> tuple[list[str], Optional[str]]:
+def _unlearned_at_seed_0(job: list[str]) -> tuple[list[str], str | None]:
     """A job of a method without learned parts at policy_seed k > 0 becomes its policy_seed=0 job."""
     from ssr.methods import UNLEARNED
 
@@ -234,9 +244,10 @@ def _unlearned_at_seed_0(job: list[str]) -> tuple[list[str], Optional[str]]:
                  "at policy_seed=0")
 
 
-APP = App(prog="python -m ssr.sweep", script="ssr-sweep", config_name="sweep", groups=("method", "fold", "profile", "env"),
-          expands=("method", "fold"), check=resolve, label=_label, summary=summary_table, interrupted=_interrupted,
-          normalize=_unlearned_at_seed_0, check_overrides=_check_option_keys)
+APP = App(prog="python -m ssr.sweep", script="ssr-sweep", config_name="sweep",
+          groups=("method", "fold", "profile", "env"), expands=("method", "fold"), check=resolve, label=_label,
+          summary=summary_table, interrupted=_interrupted, normalize=_unlearned_at_seed_0,
+          check_overrides=_check_option_keys)
 
 
 @hydra.main(config_path=str(CONF_DIR), config_name="sweep", version_base="1.3")
@@ -245,12 +256,8 @@ def main(cfg: DictConfig) -> dict:
 
 
 def cli() -> None:
-    """Entry point (``python -m ssr.sweep``, ``ssr-sweep``): names and keys are checked first (one
-    line, exit 2), then Hydra runs with the command line as given."""
-    from ssr.harness.sweeper import check_command_line
-
-    check_command_line(sys.argv[1:], APP)
-    main()
+    """Entry point (``python -m ssr.sweep``, ``ssr-sweep``; ``run_command_line``)."""
+    run_command_line(APP, main)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,6 @@ with as many steps is not retrained. Each finished job prints one JSON line.
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional, Sequence
@@ -24,9 +23,18 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from ssr.core.config import CONF_DIR, TASKS, Profile, validate_profile
+from ssr.core.config import CONF_DIR, TASKS, Profile
 from ssr.core.provenance import REPO
-from ssr.harness.sweeper import App, BadInput, JobFailed, typed, writable_dir
+from ssr.harness.sweeper import (
+    App,
+    BadInput,
+    JobFailed,
+    check_name,
+    check_profile,
+    run_command_line,
+    typed,
+    writable_dir,
+)
 
 PROG = "python -m baselines.transporter.train"
 SUMMARY_KEYS = ("fold", "profile", "seed", "train_steps", "annotated_actions", "final_loss", "wall_time_s", "sha256")
@@ -52,14 +60,8 @@ ConfigStore.instance().store(name="train_transporter_schema", node=TransporterTr
 def resolve(cfg: DictConfig) -> TransporterTrainCfg:
     """One composed job config, typed and checked; BadInput names what is wrong."""
     c: TransporterTrainCfg = typed(cfg, TransporterTrainCfg, PROG)
-    if c.fold == "all":
-        raise BadInput(f"fold=all reached a job: run it through `{PROG}` (its sweeper expands all)")
-    if c.fold not in TASKS:
-        raise BadInput(f"unknown fold {c.fold!r}; valid: {', '.join(TASKS)}, all")
-    try:
-        validate_profile(c.profile)
-    except ValueError as e:
-        raise BadInput(f"profile.{e}") from None
+    check_name("fold", c.fold, TASKS, PROG)
+    check_profile(c.profile)
     if c.seed < 0:
         raise BadInput(f"seed={c.seed}: training seeds are >= 0")
     if c.steps is not None and c.steps < 0:
@@ -126,12 +128,8 @@ def main(cfg: DictConfig) -> dict:
 
 
 def cli() -> None:
-    """Entry point (``python -m baselines.transporter.train``): names and keys are checked first
-    (one line, exit 2), then Hydra runs with the command line as given."""
-    from ssr.harness.sweeper import check_command_line
-
-    check_command_line(sys.argv[1:], APP)
-    main()
+    """Entry point (``python -m baselines.transporter.train``; ``run_command_line``)."""
+    run_command_line(APP, main)
 
 
 if __name__ == "__main__":

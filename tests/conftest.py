@@ -1,4 +1,5 @@
-"""Shared test helpers: the checkout's root and a runner for the project's command-line programs.
+"""Shared test helpers: the checkout's root, a runner for the project's command-line programs and
+the job config one of its Hydra apps composes.
 
 Tests run in parallel (`make test`: pytest-xdist, `-n 2`), so a test writes only under its own
 ``tmp_path`` (or ``tmp_path_factory``); nothing writes into the checkout (runs/, checkpoints/,
@@ -10,12 +11,13 @@ a lock of that name while they run, across xdist workers and concurrent pytest r
 (run_cli below, or subprocess) is marked ``@pytest.mark.slow``, as is any test over ~5 s;
 ``make test-fast`` leaves those out.
 
-Test modules import these names directly (``from conftest import REPO, run_cli``): tests/ is on
+Test modules import these names directly (``from conftest import REPO, compose, run_cli``): tests/ is on
 sys.path (pytest's default rootdir-less "prepend" import mode), as for ``from test_metrics import``.
 """
 from __future__ import annotations
 
 import fcntl
+import importlib
 import subprocess
 import sys
 import tempfile
@@ -35,6 +37,18 @@ def run_cli(*args: str | Path, timeout: float = 600, check: bool = False, **kw) 
     if check and proc.returncode != 0:
         raise AssertionError(f"python {' '.join(map(str, args))} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
     return proc
+
+
+def compose(config_name: str, *overrides: str):
+    """One job's config as ``python -m ssr.<config_name> OVERRIDES...`` composes it (``conf/<config_name>.yaml``:
+    sweep, pretrain, finetune or train_transporter), not yet checked by the app's ``resolve``."""
+    from hydra import compose as hydra_compose, initialize_config_dir
+
+    from ssr.core.config import CONF_DIR
+
+    importlib.import_module(f"ssr.{config_name}")   # the app registers the config's schema (<config_name>_schema)
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return hydra_compose(config_name, overrides=list(overrides))
 
 
 @pytest.hookimpl(trylast=True)

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from ssr.bench.cli import main as bench_main
 from ssr.bench.ab import FIGURES, ROOT, lookup, summarize, table_rows
+from ssr.bench.cli import main as bench_main
 
 WORLD_OLD = {"actions_per_s": {"random": 15.0, "oracle": 8.0}}  # an old REV: no actions_per_cpu_s
 WORLD_NEW = {"actions_per_s": {"random": 15.0, "oracle": 10.0}, "actions_per_cpu_s": {"oracle": 11.0}}
@@ -107,6 +107,6 @@ def test_a_failing_run_exits_1_and_removes_the_worktree():
     p = subprocess.run([sys.executable, "-m", "ssr.bench", "ab", "HEAD", "world", "trials=many", "rounds=1"],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert p.returncode == 1 and p.stdout == ""
-    assert p.stderr.strip().splitlines()[-1] == "error: world failed on the rev side (exit 1); A/B stopped"
-    assert "ValueError" in p.stderr  # the run's stderr tail
+    assert p.stderr.strip().splitlines()[-1] == "error: world failed on the rev side (exit 2); A/B stopped"
+    assert "error: world: trials='many' is not an integer" in p.stderr  # the run's stderr tail
     assert _worktrees() <= before and not any("ssr-ab-" in w for w in _worktrees())

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from ssr.methods.see_spot_run.correspond import f_corr, f_corr_batched, f_corr_full, select_pair, sq_dists
 from ssr.core.geometry import action_xy, flat_index
+from ssr.methods.see_spot_run.correspond import f_corr, f_corr_batched, f_corr_full, select_pair, sq_dists
 
 torch.set_num_threads(1)
 

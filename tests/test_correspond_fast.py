@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from ssr.methods.see_spot_run.correspond import ASEMap, _argmin, f_corr_batched, f_corr_maps, near_argmin, sq_dists
 from ssr.core.geometry import action_xy
+from ssr.methods.see_spot_run.correspond import ASEMap, _argmin, f_corr_batched, f_corr_maps, near_argmin, sq_dists
 
 R, PX = 4, 16
 A = R * PX * PX

@@ -3,10 +3,10 @@ import numpy as np
 import pytest
 
 from ssr.core.config import TASKS, load_profile
-from ssr.records.demos import DemoError, load_demo, load_demos, save_demo
+from ssr.core.geometry import world_to_pixel
 from ssr.demos import ClickRecorder
 from ssr.harness.trial import trial_seed
-from ssr.core.geometry import world_to_pixel
+from ssr.records.demos import DemoError, load_demo, load_demos, save_demo
 
 
 @pytest.mark.parametrize("profile", ["cpu", "smoke"])

@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import REPO, run_cli
+from conftest import REPO, compose, run_cli
 from ssr.core.checkpoints import CheckpointError
 from ssr.core.config import load_profile
-from ssr.records.demos import Demo, DemoError, DemoStep, load_demos
+from ssr.core.types import Action
 from ssr.methods import build_method
 from ssr.methods.spotq import finetune as ft
 from ssr.methods.spotq.masks import action_mask
 from ssr.methods.spotq.network import QNetwork
 from ssr.methods.spotq.policy import load_spotq_file
-from ssr.core.types import Action
+from ssr.records.demos import Demo, DemoError, DemoStep, load_demos
 
 PROFILE = load_profile("smoke")
 PX, R = PROFILE.world.heightmap_px, PROFILE.world.n_rotations
@@ -183,21 +183,18 @@ def test_cli_and_smoke_sweep_of_ssr_ccd_ft(tmp_path):
 
 def test_fold_all_and_seeds_expand_to_checked_jobs_with_the_same_paths(capsys):
     """The sweeper's job list for fold=all seed=0,1,2, each job composed and checked as before launch."""
-    from hydra import compose, initialize_config_dir
-
-    from ssr.core.config import CONF_DIR, TASKS
+    from ssr.core.config import TASKS
     from ssr.finetune import APP, _out_dir, resolve
     from ssr.harness.sweeper import BadInput, check_command_line, job_list
 
     jobs = [j for batch in job_list(["fold=all", "seed=0,1,2", "profile=smoke"], APP) for j in batch]
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        checked = [resolve(compose("finetune", overrides=j)) for j in jobs]
-        assert compose("finetune", overrides=["fold=all"]).fold == "all"      # --cfg job shows it unexpanded
-        with pytest.raises(BadInput, match="steps=10 must be >= snapshot_every=25"):
-            resolve(compose("finetune", overrides=["fold=row", "steps=10"]))
-        with pytest.raises(BadInput, match="fold=all reached a job"):
-            resolve(compose("finetune", overrides=["fold=all"]))
-        assert _out_dir(resolve(compose("finetune", overrides=["out=elsewhere"]))) == REPO / "elsewhere"
+    checked = [resolve(compose("finetune", *j)) for j in jobs]
+    assert compose("finetune", "fold=all").fold == "all"      # --cfg job shows it unexpanded
+    with pytest.raises(BadInput, match="steps=10 must be >= snapshot_every=25"):
+        resolve(compose("finetune", "fold=row", "steps=10"))
+    with pytest.raises(BadInput, match="fold=all reached a job"):
+        resolve(compose("finetune", "fold=all"))
+    assert _out_dir(resolve(compose("finetune", "out=elsewhere"))) == REPO / "elsewhere"
     assert [(j.fold, j.seed) for j in checked] == [(f, s) for f in TASKS for s in (0, 1, 2)]
     assert {_out_dir(j) for j in checked} == {REPO / "checkpoints"}
     assert ft.finetuned_path("stack", "row", "smoke", _out_dir(checked[5]), checked[5].seed) == \

@@ -3,7 +3,6 @@ import hashlib
 import json
 import os
 import shutil
-import socket
 import subprocess
 import time
 from dataclasses import asdict
@@ -12,11 +11,11 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO, run_cli
-from ssr.harness import claims, fingerprint as F, runs
 from ssr.core.config import TASKS, load_env, load_profile
-from ssr.records.demos import DEMO_DIR, DemoError, load_demos
-from ssr.records import RecordError, TrialWriter, check_data_crc, read_trial_metadata, validate_trial
+from ssr.harness import claims, fingerprint as F, runs
 from ssr.harness.trial import MAX_TRIALS, trial_path, trial_seed
+from ssr.records import RecordError, TrialWriter, check_data_crc, read_trial_metadata, validate_trial
+from ssr.records.demos import DEMO_DIR, DemoError, load_demos
 
 # ------------------------------------------------------------------------------- fingerprints
 

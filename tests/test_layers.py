@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parent.parent
+from conftest import REPO
 
 # package -> the project packages its modules may import (itself always). Entry points (ssr/*.py)
 # and ssr/bench/ sit on top and may import anything.

@@ -6,13 +6,14 @@ from typing import Optional, get_type_hints
 import pytest
 from omegaconf import OmegaConf
 
+from conftest import compose
 from ssr.core.config import CONF_DIR, load_env, load_profile
 from ssr.methods import METHODS, MethodSpec, build_method
 from ssr.methods.protocol import Policy
-from test_sweep import compose
 
 CONF_METHODS = sorted(p.stem for p in (CONF_DIR / "method").glob("*.yaml") if p.stem != "all")
-BAD_VALUE = {bool: "maybe", float: "abc", str: "nope", Optional[str]: "[1,2]"}   # a wrong value for each field type
+# a wrong value for each field type (the keys are the hints get_type_hints gives: schema fields keep Optional)
+BAD_VALUE = {bool: "maybe", float: "abc", str: "nope", Optional[str]: "[1,2]"}  # noqa: UP045
 
 
 def test_every_method_yaml_lists_its_options_dataclass():
@@ -36,7 +37,7 @@ def test_a_misspelt_option_is_one_line_naming_the_valid_keys(method, capsys, tmp
         check_command_line([f"method={method}", "fold=row", "method.options.no_such_option=1"], APP)
     assert e.value.code == 2 and capsys.readouterr().err == f"error: {want}\n"
     with pytest.raises(BadInput) as e:       # with +: it composes, and the job's check refuses it
-        resolve(compose(f"method={method}", "fold=row", "profile=smoke", f"out={tmp_path}",
+        resolve(compose("sweep", f"method={method}", "fold=row", "profile=smoke", f"out={tmp_path}",
                         "+method.options.no_such_option=1"))
     assert str(e.value) == want
 
@@ -47,7 +48,7 @@ def test_an_ill_typed_option_is_one_line_naming_it(method, key, value, tmp_path)
     from ssr.sweep import BadInput, resolve
 
     with pytest.raises(BadInput) as e:
-        resolve(compose(f"method={method}", "fold=row", "profile=smoke", f"out={tmp_path}",
+        resolve(compose("sweep", f"method={method}", "fold=row", "profile=smoke", f"out={tmp_path}",
                         f"method.options.{key}={value}"))
     assert str(e.value).startswith(f"method.options.{key}=") and "\n" not in str(e.value)
 
@@ -78,10 +79,12 @@ def test_every_builder_returns_a_policy_with_its_costs_and_hashes():
         assert set(policy.checkpoint_hashes) == checkpoints and set(policy.demo_hashes) == demo_files, name
         assert all(len(h) == 64 for h in (*policy.checkpoint_hashes.values(), *policy.demo_hashes.values())), name
         learned = name in ("spot_q", "transporter")
-        assert (policy.train_steps > 0) == learned and (policy.annotated_actions > 0) == (name not in ("oracle", "random"))
+        annotated = name not in ("oracle", "random")
+        assert (policy.train_steps > 0) == learned and (policy.annotated_actions > 0) == annotated
 
 
 def test_a_builder_that_returns_no_policy_is_refused(monkeypatch):
     monkeypatch.setitem(METHODS, "stub", MethodSpec(lambda *args: object()))
-    with pytest.raises(TypeError, match="method stub's builder returned object, which is not an ssr.methods.protocol.Policy"):
+    with pytest.raises(TypeError,
+                       match="method stub's builder returned object, which is not an ssr.methods.protocol.Policy"):
         build_method("stub", "row", load_profile("smoke"))

@@ -9,8 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis import metrics as M
-from analysis import summary as S
+from analysis import metrics as M, summary as S
 from analysis.loading import AnalysisWarning, TrialDataError, validate_trials
 from conftest import REPO
 

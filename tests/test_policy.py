@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from ssr.methods.see_spot_run.policy import SSRPolicy
-from ssr.core.types import Action, Observation
 from ssr.core.geometry import flat_index, pixel_to_world
+from ssr.core.types import Action, Observation
+from ssr.methods.see_spot_run.policy import SSRPolicy
 
 torch.set_num_threads(1)
 
@@ -167,7 +167,8 @@ def test_literal_mode_recomputes_live_and_demo_ases_every_call():
     pol = make(embs, literal=True)
     a1, d1 = pol.act(obs())
     a2, d2 = pol.act(obs())
-    assert [e.calls for e in embs] == [8, 8]  # per act: N live + N demo embeds and d2["demo_embeds"] == 4 and d2["cache_hits"] == 0
+    # per act: N live + N demo embeds and d2["demo_embeds"] == 4 and d2["cache_hits"] == 0
+    assert [e.calls for e in embs] == [8, 8]
     assert a1 == a2 and np.array_equal(d1["C"], d2["C"])
     a3, d3 = make([PatchEmbedder("p0"), PatchEmbedder("p1", "b" * 64)]).act(obs())
     assert a3 == a1 and np.array_equal(d3["C"], d1["C"]) and np.array_equal(d3["A"], d1["A"])
@@ -288,7 +289,7 @@ def test_tie_break_l2cd_breaks_exact_ccd_ties_by_l2cd():
 
 
 def test_n_tied_is_one_without_ties():
-    const, patch = ConstEmbedder("const", "c" * 64), PatchEmbedder()
+    const = ConstEmbedder("const", "c" * 64)
     _, d = make([const, PosPatchEmbedder()], "ccd").act(obs())
     assert d["n_tied"] == 2 and d["chosen_pair"][0] == 1
     _, d = make([const], "ccd").act(obs())

@@ -8,8 +8,16 @@ import pytest
 
 from ssr.core.config import ORIGINAL_TASK_ORDER, TASKS
 from ssr.world import tasks
-from ssr.world.tasks import (TASK_SPECS, classify_transition, is_reversal, progress, row_size,
-                             stack_height, tilt_deg, vertical_square_score)
+from ssr.world.tasks import (
+    TASK_SPECS,
+    classify_transition,
+    is_reversal,
+    progress,
+    row_size,
+    stack_height,
+    tilt_deg,
+    vertical_square_score,
+)
 
 H = tasks.HALF_BLOCK_M  # centre height of a block on the table
 S = tasks.BLOCK_SIZE_M

@@ -7,9 +7,9 @@ import pytest
 
 from ssr.core.config import load_profile
 from ssr.core.types import Action
+from ssr.harness.trial import trial_seed
 from ssr.world import tasks
 from ssr.world.env import BlockWorld
-from ssr.harness.trial import trial_seed
 
 
 @pytest.fixture(scope="module")

@@ -4,19 +4,18 @@ rule (``eval.redraw_started``), the no-change count (``eval.no_change_counts``) 
 scoring of the tables (``analysis/tables.py --topple-scoring``)."""
 from dataclasses import asdict, replace
 
-import numpy as np
 import pandas as pd
 import pytest
 
 from analysis.loading import validate_trials
 from analysis.metrics import scored_max_progress
 from ssr.core.config import load_profile
+from ssr.core.geometry import world_to_pixel
+from ssr.core.types import Action
 from ssr.harness.fingerprint import fingerprint, trial_inputs
 from ssr.harness.trial import trial_seed
-from ssr.core.types import Action
 from ssr.world import tasks
 from ssr.world.env import BlockWorld, place_release_m
-from ssr.core.geometry import world_to_pixel
 from ssr.world.primitives import MAX_OPENING, PLACE_CLEARANCE
 
 
@@ -118,9 +117,9 @@ def test_which_initial_states_are_redrawn(cpu):
 
 
 def test_a_trial_may_start_at_progress_2_and_its_record_validates(cpu, tmp_path, recwarn):
-    from ssr.methods.scripted import OraclePolicy
     from ssr.core.config import EnvCfg
     from ssr.harness.trial import run_trial
+    from ssr.methods.scripted import OraclePolicy
 
     summary = run_trial("oracle", OraclePolicy("row"), "row", 0, cpu, EnvCfg(), tmp_path / "t.mcap")
     assert summary["initial_progress"] == 2 and summary["success"]

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
 from mcap.records import Chunk, Message
-from mcap.data_stream import ReadDataStream
 from mcap.stream_reader import breakup_chunk
 
 from conftest import run_cli
@@ -34,7 +34,8 @@ def make_trial(seed: int = 0) -> dict:
     steps = []
     for s in range(N_STEPS):
         pairs = [{"policy": "row", "demo": d, "demo_color": rng.integers(0, 256, (PX, PX, 3), dtype=np.uint8),
-                  "a_d_px": [int(v) for v in rng.integers(0, PX, 2)], "a_l_px": [int(v) for v in rng.integers(0, PX, 2)],
+                  "a_d_px": [int(v) for v in rng.integers(0, PX, 2)],
+                  "a_l_px": [int(v) for v in rng.integers(0, PX, 2)],
                   "a_rematch_px": None if (s, d) == (1, 0) else [int(v) for v in rng.integers(0, PX, 2)],
                   "l2cd": float(rng.random()), "ccd": None if (s, d) == (1, 0) else np.float64(rng.random() / 10)}
                  for d in range(N_PAIRS)]
@@ -290,6 +291,7 @@ def test_module_cli_runs(trial_file):
     assert "complete; 32 messages" in res.stdout
 
 
+@pytest.mark.slow
 def test_rerun_mcap_check(trial_file, truncated):
     rerun = shutil.which("rerun", path=os.path.dirname(sys.executable))
     if rerun is None:

@@ -83,7 +83,8 @@ def test_log_time_is_the_wall_clock_and_sequence_the_step(tmp_path):
     assert t0 <= times[0] and times[-1] <= t1 and times == sorted(times)
     assert all(m.publish_time == m.log_time for _, m in msgs)
     assert [m.sequence for t, m in msgs if t == "/live/color"] == [0, 1, 2, 3]
-    assert [json.loads(m.data)["step"] for t, m in msgs if t == "/step"] == [m.sequence for t, m in msgs if t == "/step"]
+    assert ([json.loads(m.data)["step"] for t, m in msgs if t == "/step"]
+            == [m.sequence for t, m in msgs if t == "/step"])
     assert msgs[-1][0] == "/summary" and msgs[-1][1].sequence == 4   # last step (the final observation) + 1
     rec = R.read_trial(path)
     assert sorted(rec.images["/live/color"]) == [0, 1, 2, 3] and rec.complete
@@ -96,7 +97,8 @@ def test_foxglove_log_lines(tmp_path):
     assert [s for s, _ in logs] == [0, 1, 2, 4]
     assert logs[0][1].message == ("step 0: grasp rot 0 at (row 3, col 4); progress 1 -> 1; "
                                   "chose stack/demo0 CCD 0.000 m")
-    assert [d.level for _, d in logs] == [R.Log.INFO, R.Log.WARNING, R.Log.INFO, R.Log.WARNING]   # a reversal; a failed trial
+    # the warnings: a reversal; a failed trial
+    assert [d.level for _, d in logs] == [R.Log.INFO, R.Log.WARNING, R.Log.INFO, R.Log.WARNING]
     assert logs[-1][1].message.startswith("trial failed: 3 actions") and logs[-1][1].name == "ssr.trial"
 
 
@@ -109,8 +111,8 @@ def test_one_message_per_topic_and_step(tmp_path):
 
 def test_scene_update_after_every_step_of_a_smoke_trial(tmp_path):
     from ssr.core.config import load_env, load_profile
-    from ssr.methods import build_method
     from ssr.harness.trial import run_trial
+    from ssr.methods import build_method
 
     profile, env = load_profile("smoke"), load_env("sim")
     path = tmp_path / "trial_000.mcap"

@@ -6,9 +6,9 @@ import pytest
 import torch
 
 from ssr.core.config import load_profile
+from ssr.core.geometry import rotation_angle
 from ssr.methods.spotq.network import ASE_DIM, QNetwork, rotate
 from ssr.methods.spotq.trunks import DenseNet121Trunk, densenet_feature_keys
-from ssr.core.geometry import rotation_angle
 
 torch.set_num_threads(1)
 

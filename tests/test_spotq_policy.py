@@ -5,11 +5,17 @@ import torch
 
 from ssr.core.checkpoints import CheckpointError, save_checkpoint
 from ssr.core.config import load_profile
+from ssr.core.types import Observation
 from ssr.methods.spotq.masks import action_mask
 from ssr.methods.spotq.network import QNetwork
-from ssr.methods.spotq.policy import (SpotQPolicy, checkpoint_path, load_spotq, load_spotq_file, masked_argmax,
-                              spotq_payload)
-from ssr.core.types import Observation
+from ssr.methods.spotq.policy import (
+    SpotQPolicy,
+    checkpoint_path,
+    load_spotq,
+    load_spotq_file,
+    masked_argmax,
+    spotq_payload,
+)
 
 torch.set_num_threads(1)
 

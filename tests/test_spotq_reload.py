@@ -71,8 +71,8 @@ def test_validation_schedule_densifies_near_the_end():
 
 
 def test_validation_seeds_are_disjoint_from_test_and_demo_seeds():
-    from ssr.methods.spotq.trainer import train_seed, val_seeds
     from ssr.core.config import TASKS
+    from ssr.methods.spotq.trainer import train_seed, val_seeds
 
     prof = load_profile("cpu", {"spotq": {"eval_trials": 60}})
     ev = prof.eval
@@ -135,7 +135,8 @@ def test_a_forced_decline_reloads_the_best_snapshot_and_records_it(tmp_path, mon
     meta = trainer.run()
     assert meta["reloads"], "the collapse of the grasp rate must trigger a reload"
     event = meta["reloads"][0]
-    assert "grasp" in event["declined"] and event["best"]["grasp"] == 1.0 and event["current"]["grasp"] < (1.0 - 0.1) * 0.6
+    assert "grasp" in event["declined"] and event["best"]["grasp"] == 1.0
+    assert event["current"]["grasp"] < (1.0 - 0.1) * 0.6
     target = trainer.reload_target["state_dict"]
     assert all(torch.equal(snapshots[-1][k], target[k]) for k in target)     # the weights went back
     rows = (tmp_path / "run" / "learning_curve.csv").read_text().splitlines()

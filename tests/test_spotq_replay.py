@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 import torch
 
-from ssr.methods.spotq.replay import ReplayBuffer
 from ssr.core.types import Action
+from ssr.methods.spotq.replay import ReplayBuffer
 
 PX = 8
 

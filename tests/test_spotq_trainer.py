@@ -8,17 +8,17 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import run_cli
+from conftest import compose, run_cli
 
 pytest.importorskip("pybullet")
 env = pytest.importorskip("ssr.world.env")
 
-from ssr.core.config import CONF_DIR, load_profile  # noqa: E402
-from ssr.pretrain import APP, resolve, run_job  # noqa: E402
+from ssr.core.config import load_profile  # noqa: E402
+from ssr.harness.sweeper import BadInput, check_command_line, job_list  # noqa: E402
 from ssr.methods.spotq.loss import spotq_loss  # noqa: E402
 from ssr.methods.spotq.policy import load_spotq  # noqa: E402
-from ssr.harness.sweeper import BadInput, check_command_line, job_list  # noqa: E402
 from ssr.methods.spotq.trainer import SpotQTrainer, epsilon, train_seed, val_seeds  # noqa: E402
+from ssr.pretrain import APP, resolve, run_job  # noqa: E402
 
 torch.set_num_threads(1)
 
@@ -131,13 +131,6 @@ def test_loss_is_huber_at_the_action_plus_the_masked_argmax_term():
     assert spotq_loss(q, 1, 2, 2.9, allowed)[0].item() == pytest.approx(0.5 * 0.1 ** 2, rel=1e-5)  # quadratic in 1
 
 
-def compose(*overrides):
-    from hydra import compose as hydra_compose, initialize_config_dir
-
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return hydra_compose("pretrain", overrides=list(overrides))
-
-
 @pytest.mark.parametrize("argv,want", [
     (["task=stak"], "error: unknown task 'stak'; valid: stack, row, unstack, vertical_square, all"),
     (["task=glob(x*)"], "error: task=glob(x*) matches no task"),
@@ -168,7 +161,7 @@ def test_bad_values_are_named_before_any_job_starts(tmp_path, override, want):
     file = tmp_path / "afile"
     file.write_text("")
     with pytest.raises(BadInput) as e:
-        resolve(compose("profile=smoke", f"checkpoint_dir={tmp_path}/c", f"run_dir={tmp_path}/r",
+        resolve(compose("pretrain", "profile=smoke", f"checkpoint_dir={tmp_path}/c", f"run_dir={tmp_path}/r",
                         override.format(file=file)))
     assert want.format(file=file) in str(e.value) and "\n" not in str(e.value)
 
@@ -179,19 +172,21 @@ def test_task_all_and_seeds_expand_to_jobs_with_their_own_run_dirs(tmp_path):
         return [j for batch in job_list([*args, "profile=smoke", f"run_dir={tmp_path}/r",
                                          f"checkpoint_dir={tmp_path}/c"], APP) for j in batch]
 
-    checked = [resolve(compose(*j)) for j in jobs("task=all", "seed=0,1")]
+    checked = [resolve(compose("pretrain", *j)) for j in jobs("task=all", "seed=0,1")]
     assert [(j.task, j.seed) for j in checked] == [(t, s) for t in ("stack", "row", "unstack", "vertical_square")
                                                    for s in (0, 1)]
     assert [j.run_dir.relative_to(tmp_path).as_posix() for j in checked[:2]] == ["r/smoke/stack/s0", "r/smoke/stack/s1"]
     assert len({j.run_dir for j in checked}) == len({j.checkpoint for j in checked}) == 8
     assert checked[1].checkpoint == tmp_path / "c" / "smoke" / "spotq-stack-s1.pt"
-    assert [j[0] for j in jobs("task=row,all,row")] == ["task=row", "task=stack", "task=unstack", "task=vertical_square"]
+    assert [j[0] for j in jobs("task=row,all,row")] == ["task=row", "task=stack", "task=unstack",
+                                                         "task=vertical_square"]
     assert [j[0] for j in jobs("task=glob(*stack)")] == ["task=stack", "task=unstack"]
     assert [j[:2] for j in jobs("task=choice(unstack,row)", "seed=range(2)")] == [
         ["task=unstack", "seed=0"], ["task=unstack", "seed=1"], ["task=row", "seed=0"], ["task=row", "seed=1"]]
-    assert compose("task=all").task.name == "all"                 # --cfg job task=all shows it unexpanded
+    assert compose("pretrain", "task=all").task.name == "all"     # --cfg job task=all shows it unexpanded
     with pytest.raises(BadInput, match="task=all reached a job"):
-        resolve(compose("task=all", "profile=smoke", f"run_dir={tmp_path}/r", f"checkpoint_dir={tmp_path}/c"))
+        resolve(compose("pretrain", "task=all", "profile=smoke", f"run_dir={tmp_path}/r",
+                        f"checkpoint_dir={tmp_path}/c"))
     proc = run_cli("-m", "ssr.pretrain", "--cfg", "job", "task=row", "profile=smoke", "profile.spotq.train_actions=7",
                    timeout=300)
     assert proc.returncode == 0 and "name: row" in proc.stdout and "train_actions: 7" in proc.stdout, proc.stderr
@@ -219,7 +214,7 @@ def test_cli_trains_lists_a_failed_job_and_does_not_retrain(tmp_path, capsys):
     assert side["sha256"] == lines[0]["sha256"] and side["config"]["spotq"]["threads"] == 1   # profile.spotq.threads
     resume = tmp_path / "r" / "smoke" / "stack" / "s0" / "resume.pt"
     stamp = resume.stat().st_mtime_ns
-    again = run_job(compose("task=stack", *args))                 # the same command again: nothing to do
+    again = run_job(compose("pretrain", "task=stack", *args))     # the same command again: nothing to do
     assert again["sha256"] == side["sha256"] and resume.stat().st_mtime_ns == stamp
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["sha256"] == side["sha256"]
     assert os.path.getsize(bad) == len(b"not a resume file")     # a failed job's files are left alone

@@ -15,12 +15,12 @@ from pathlib import Path
 import pytest
 import torch
 
-from conftest import REPO, run_cli
+from conftest import REPO, compose, run_cli
 from ssr.core.config import load_env, load_profile
-from ssr.methods import build_method
-from ssr.records import read_trial, read_trial_summary
 from ssr.harness.runs import record_files
 from ssr.harness.trial import run_trial, trial_path, trial_seed
+from ssr.methods import build_method
+from ssr.records import read_trial, read_trial_summary
 
 SMOKE = ("profile=smoke", "progress_bar=false")
 
@@ -64,7 +64,8 @@ def test_smoke_sweep_writes_valid_records_and_resumes(tmp_path):
     # (the cells' counts are not checked: on smoke's 32 px grid the oracle need not finish a row
     # scene that starts at progress 2 or 3 within 8 actions; docs/original_protocol.md §2)
     cell = r"[0-2]/2 \[[01]\.\d\d, [01]\.\d\d\]"
-    assert table[1].split() == ["method", "row", "unstack"] and re.fullmatch(f"oracle +{cell} +{cell}", table[3].rstrip())
+    assert table[1].split() == ["method", "row", "unstack"]
+    assert re.fullmatch(f"oracle +{cell} +{cell}", table[3].rstrip())
     assert "argv[0]" not in proc.stdout + proc.stderr and "pybullet build time" not in proc.stdout + proc.stderr
 
     # a killed sweep: one trial's file never got its final name; the index lacks it
@@ -182,16 +183,6 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, want):
     assert proc.returncode == 2 and proc.stderr.strip() == want.format(file=file), proc.stderr
 
 
-def compose(*overrides):
-    from hydra import compose as hydra_compose, initialize_config_dir
-
-    import ssr.sweep  # noqa: F401  (registers the schema)
-    from ssr.core.config import CONF_DIR
-
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return hydra_compose("sweep", overrides=list(overrides))
-
-
 @pytest.mark.parametrize("override,want", [
     ("first_trial=-5", "first_trial=-5: trial indices start at 0"),
     ("threads=-3", "threads=-3: give 1 or more torch threads per job, or 0 for auto"),
@@ -214,7 +205,7 @@ def test_bad_values_are_named(tmp_path, monkeypatch, override, want):
     monkeypatch.setattr(hooks, "VIDEO_HOOK", ("ssr.viz.video", "write_trial_video") if "first:2" not in override
                         else ("ssr.viz.video", "no_such_writer"))
     with pytest.raises(BadInput) as e:
-        resolve(compose("method=oracle", "fold=row", "profile=smoke", f"out={tmp_path}", "trials=2", override))
+        resolve(compose("sweep", "method=oracle", "fold=row", "profile=smoke", f"out={tmp_path}", "trials=2", override))
     assert want in str(e.value) and "\n" not in str(e.value)
 
 
@@ -228,17 +219,17 @@ def test_video_and_live_view_hooks(tmp_path, monkeypatch):
     monkeypatch.setattr(ssr.viz.rerun, "stream_trial", streamed.append, raising=False)
     out = tmp_path / "runs"
     base = ("method=oracle", "fold=row", "profile=smoke", "progress_bar=false", f"out={out}", "trials=2")
-    got = run_job(compose(*base, "video=first:1", "view=live"))
+    got = run_job(compose("sweep", *base, "video=first:1", "view=live"))
     assert got["ran"] == 2 and streamed == [trial_path(out, "oracle", "row", t) for t in (0, 1)]
     mp4 = [trial_path(out, "oracle", "row", t).with_suffix(".mp4") for t in (0, 1)]
     assert mp4[0].stat().st_size > 1000 and not mp4[1].exists()
-    assert run_job(compose(*base, "video=first:2"))["ran"] == 0 and mp4[1].stat().st_size > 1000
+    assert run_job(compose("sweep", *base, "video=first:2"))["ran"] == 0 and mp4[1].stat().st_size > 1000
     assert len(record_files(out)) == 2                               # the mp4s are not records
 
 
 def test_unknown_names_list_the_valid_ones(capsys):
-    from ssr.sweep import APP
     from ssr.harness.sweeper import check_command_line
+    from ssr.sweep import APP
 
     for argv, want in ((["method=ssr_cc", "fold=all"], "unknown method 'ssr_cc'; valid: ssr_ccd, ssr_l2cd"),
                        (["method=oracle", "fold=stacks"], "valid: stack, row, unstack, vertical_square, all"),
@@ -246,8 +237,9 @@ def test_unknown_names_list_the_valid_ones(capsys):
                        (["fold=glob(x*)"], "fold=glob(x*) matches no fold"),
                        (["--cfg", "job", "method=oracle,nope"], "unknown method 'nope'"),
                        (["fold=range(2)"], "not a range"),
-                       (["profile.world.frction=0.7"], "Could not override 'profile.world.frction': Key 'frction' not in "
-                                                       "'WorldCfg'; see `python -m ssr.sweep --help`")):
+                       (["profile.world.frction=0.7"],
+                        "Could not override 'profile.world.frction': Key 'frction' not in 'WorldCfg'; "
+                        "see `python -m ssr.sweep --help`")):
         with pytest.raises(SystemExit) as e:
             check_command_line(argv, APP)
         err = capsys.readouterr().err
@@ -267,15 +259,15 @@ def test_hydra_syntax_expands_to_jobs():
     assert group_values(parse("fold=row,all,row")) == ["row", "stack", "unstack", "vertical_square"]
     assert group_values(parse("fold=choice(unstack,row)")) == ["unstack", "row"]
     assert group_values(parse("fold=glob(*stack)")) == ["stack", "unstack"]
-    cfg = compose("fold=all", "method=all")
+    cfg = compose("sweep", "fold=all", "method=all")
     assert cfg.fold == "all" and cfg.method.name == "all"   # --cfg job shows it unexpanded
     proc = run_cli("-m", "ssr.sweep", "--cfg", "job", "fold=all", "method=oracle", timeout=300)
     assert proc.returncode == 0 and "fold: all" in proc.stdout and "name: oracle" in proc.stdout, proc.stderr
 
 
 def test_methods_without_learned_parts_run_once_over_policy_seeds(capsys):
-    from ssr.sweep import APP
     from ssr.harness.sweeper import job_list
+    from ssr.sweep import APP
 
     jobs = [j for b in job_list(["method=oracle,spot_q", "fold=row", "policy_seed=0,1,2"], APP) for j in b]
     seeds = {m: sorted(j[-1] if m == "oracle" else j for j in jobs if f"method={m}" in j) for m in ("oracle", "spot_q")}

@@ -528,6 +528,7 @@ def tex_engine() -> list[str] | None:
     return None
 
 
+@pytest.mark.slow
 def test_latex_compiles_with_plain_pdflatex(tmp_path, capsys) -> None:
     engine = tex_engine()
     if engine is None:
@@ -621,7 +622,7 @@ def test_figure6_colours_seeds_table5_and_labels() -> None:
         [ref["success_rate"], ref["action_efficiency"], ref["progress"], ref["recovery"]])
     assert not [c for c in sim.collections if c.get_label() == "paper (Table 5, real robot)"]
     prof = figure.profiles_figure(summary.run_scores(pd.DataFrame(rows)))
-    lines = {l.get_label(): l for l in prof.axes[0].get_lines()}
+    lines = {line.get_label(): line for line in prof.axes[0].get_lines()}
     assert set(lines) == {"ssr_l2cd (1 runs)", "ssr_ccd (2 runs)"}
     y = lines["ssr_ccd (2 runs)"].get_ydata()
     assert (y[0], y[100], y[-1]) == (1.0, 0.5, 0.0)  # runs 0.5 and 1.0 above tau 0, 0.5, 1
@@ -651,7 +652,9 @@ def test_committed_cpu_results_still_build(tmp_path, capsys) -> None:
 
 def test_tie_rate_pools_tied_over_pair_decisions():
     import math
+
     import pandas as pd
+
     from analysis.summary import tie_rate
     rows = pd.DataFrame({"tied_decisions": [1, 2, 0], "pair_decisions": [10, 10, 0]})
     assert tie_rate(rows) == pytest.approx(3 / 20)

@@ -10,13 +10,13 @@ import pytest
 import torch
 from torch import nn
 
-from ssr.core.types import Action
 from ssr.core.geometry import pixel_to_world, resolution, unflat_index, world_to_pixel
+from ssr.core.types import Action
 from ssr.methods.transporter.attention import Attention
 from ssr.methods.transporter.augment import rotate_about_centre, sample_se2, se2_point, se2_warp_image, warp
 from ssr.methods.transporter.network import FILL, TransporterModel, preprocess
-from ssr.methods.transporter.transport import Transport
 from ssr.methods.transporter.train import Sample, make_item
+from ssr.methods.transporter.transport import Transport
 
 torch.set_num_threads(1)
 PX = 32
@@ -209,11 +209,13 @@ def test_augmentation_labels_agree_with_what_the_nets_see():
         checked += 1
         bp, rp, cp = unflat_index(item.pick_flat, PX)
         gb, gr, gc = argmax3(model.attention(item.x))
-        assert gb == bp and abs(gr - rp) <= 1 and abs(gc - cp) <= 1, (math.degrees(item.theta), (gb, gr, gc), (bp, rp, cp))
+        assert gb == bp and abs(gr - rp) <= 1 and abs(gc - cp) <= 1, (
+            math.degrees(item.theta), (gb, gr, gc), (bp, rp, cp))
         bq, rq, cq = unflat_index(item.place_flat, PX)
         assert bq == 1
         hb, hr, hc = argmax3(model.transport(item.x, item.pick_rc))
-        assert hb == bq and abs(hr - rq) <= 1 and abs(hc - cq) <= 1, (math.degrees(item.theta), (hb, hr, hc), (bq, rq, cq))
+        assert hb == bq and abs(hr - rq) <= 1 and abs(hc - cq) <= 1, (
+            math.degrees(item.theta), (hb, hr, hc), (bq, rq, cq))
 
 
 def test_augmentation_keeps_points_inside():

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import run_cli  # tests/ is on sys.path (rootdir import mode)
+from conftest import compose, run_cli  # tests/ is on sys.path (rootdir import mode)
 from ssr.core.checkpoints import CheckpointError, load_checkpoint
 from ssr.core.config import load_profile
-from ssr.core.types import Action, Observation
 from ssr.core.geometry import pixel_to_world, resolution
+from ssr.core.types import Action, Observation
 from ssr.methods.transporter.agent import TransporterPolicy, build_transporter
 from ssr.methods.transporter.network import TransporterModel, preprocess
 from ssr.methods.transporter.train import TransporterTrainError, samples_from_demos, train, train_fold
@@ -71,7 +71,8 @@ def synthetic_demo(seed=5, task="stack"):
         color, h = draw(objs)
         depth = np.repeat(h[..., None], 3, -1)
         g = (a // 90) % 2
-        steps.append(NS(color=color, depth=depth, action=Action("grasp", g, *p), progress_before=k + 1, progress_after=k + 1))
+        steps.append(NS(color=color, depth=depth, action=Action("grasp", g, *p),
+                        progress_before=k + 1, progress_after=k + 1))
         steps.append(NS(color=color, depth=depth, action=Action("place", (g + (b - a) // 90) % 4, *q),
                         progress_before=k + 1, progress_after=k + 2))
     return NS(task=task, seed=seed, steps=steps)
@@ -117,7 +118,8 @@ def test_resume_refuses_a_different_setup(tmp_path):
 
 
 def test_periodic_resume_state_is_written(tmp_path):
-    train([synthetic_demo()], small_profile(every_s=0.0), steps=2, run_dir=tmp_path, checkpoint_path=None, progress=False)
+    train([synthetic_demo()], small_profile(every_s=0.0), steps=2, run_dir=tmp_path, checkpoint_path=None,
+          progress=False)
     st = torch.load(tmp_path / "resume.pt", weights_only=True)
     assert st["step"] == 2 and len(st["losses"]) == 2
 
@@ -136,7 +138,8 @@ def test_checkpoint_sidecar_and_policy_round_trip(tmp_path):
     obs = Observation(s.color, np.repeat(s.height[..., None], 3, -1), 1, False)
     want = res.model.eval().predict(preprocess(s.color, s.height))
     action, decision = pol.act(obs)
-    assert (action.primitive, action.rot, action.row, action.col) == ("grasp", *(want["pick"][k] for k in ("rot", "row", "col")))
+    assert (action.primitive, action.rot, action.row, action.col) == (
+        "grasp", *(want["pick"][k] for k in ("rot", "row", "col")))
     assert decision["place"] == {k: want["place"][k] for k in ("rot", "row", "col", "score")}
 
 
@@ -181,15 +184,6 @@ def test_bad_demos_are_refused():
         samples_from_demos([synthetic_demo()], 64, 4)
 
 
-def compose(*overrides):
-    from hydra import compose as hydra_compose, initialize_config_dir
-
-    from ssr.core.config import CONF_DIR
-
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return hydra_compose("train_transporter", overrides=list(overrides))
-
-
 @pytest.mark.parametrize("argv,want", [
     (["fold=pyramid"], "error: unknown fold 'pyramid'; valid: stack, row, unstack, vertical_square, all"),
     (["profile=laptop"], "error: unknown profile 'laptop'; valid: cpu, paper, smoke"),
@@ -219,12 +213,12 @@ def test_job_checks(tmp_path):
     from ssr.train_transporter import resolve
 
     dirs = [f"run_dir={tmp_path}/r", f"checkpoint_dir={tmp_path}/c"]
-    assert resolve(compose("fold=row", "profile=smoke", *dirs)).fold == "row"
+    assert resolve(compose("train_transporter", "fold=row", "profile=smoke", *dirs)).fold == "row"
     for bad, want in (("fold=all", "fold=all reached a job"), ("seed=-1", "seed=-1: training seeds are >= 0"),
                       ("n_demos=0", "n_demos=0: need at least 1")):
         with pytest.raises(BadInput, match=want):
-            resolve(compose("fold=row", "profile=smoke", *dirs, bad) if bad != "fold=all" else
-                    compose(bad, "profile=smoke", *dirs))
+            resolve(compose("train_transporter", "fold=row", "profile=smoke", *dirs, bad) if bad != "fold=all" else
+                    compose("train_transporter", bad, "profile=smoke", *dirs))
 
 
 @pytest.fixture
@@ -254,7 +248,8 @@ def test_cli_trains_resumes_and_writes_the_checkpoint(tmp_path, fake_demo_module
 
 
 def test_cli_sigterm_saves_the_resume_state(tmp_path, fake_demo_module):
-    timer = threading.Timer(2.5, os.kill, (os.getpid(), signal.SIGTERM))  # after the model is built, even on a loaded machine
+    # after the model is built, even on a loaded machine
+    timer = threading.Timer(2.5, os.kill, (os.getpid(), signal.SIGTERM))
     timer.start()
     try:
         res = train_fold("stack", load_profile("smoke"), steps=100000, run_root=tmp_path / "runs" / "transporter",

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from ssr import records as R
+
 av = pytest.importorskip("av")
 sys.path.insert(0, str(Path(__file__).parent))
 
-from test_view import PX, write  # noqa: E402
-
-from ssr.viz import fig5, video, rerun as view  # noqa: E402
-from ssr import records as R
+from ssr.viz import fig5, rerun as view, video  # noqa: E402  (after the importorskip: ssr.viz.video imports av)
+from test_view import PX, write  # noqa: E402  (after the sys.path edit)
 
 
 def n_frames(mp4: Path) -> tuple[int, tuple[int, int]]:

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssr.viz import fig5
 from ssr import records as R
+from ssr.viz import fig5
 
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
@@ -134,7 +134,8 @@ def test_fig5_entities_and_arrow_endpoints(tmp_path):
     assert bytes(demo[1][0]) == rec.images["/pairs/0/demo_color"][1].tobytes()      # step 1: pair 0's demo
     assert bytes(demo[0][0]) == rec.images["/pairs/1/demo_color"][0].tobytes()
     jaw = column(ents[f"{P}/live/action/jaw"], "LineStrips2D:strips")
-    assert np.allclose(jaw[0], [[[8.5, 4.5 - 0.05 / (0.448 / PX) / 2], [8.5, 4.5 + 0.05 / (0.448 / PX) / 2]]], atol=1e-5)
+    assert np.allclose(jaw[0], [[[8.5, 4.5 - 0.05 / (0.448 / PX) / 2], [8.5, 4.5 + 0.05 / (0.448 / PX) / 2]]],
+                       atol=1e-5)
     assert {f"{P}/height/depth", f"{P}/live/color", f"{P}/metrics/progress", f"{P}/metrics/ccd", f"{P}/log",
             f"{P}/metadata"} <= set(ents)
     ccd = column(ents[f"{P}/metrics/ccd"], "Scalars:scalars")
@@ -197,7 +198,8 @@ def test_select_filters_runs(runs):
     assert names(view.select([runs], method="ssr_ccd", fold="row", failed=True)) == ["ssr_ccd/row/trial_000.mcap"]
     assert names(view.select([runs], method="ssr_ccd", failed=False)) == ["ssr_ccd/row/trial_001.mcap"]
     assert names(view.select([runs], seed=1)) == ["ssr_l2cd/row/s1/trial_000.mcap"]
-    assert names(view.select([runs], fold="row", trial=0)) == ["ssr_ccd/row/trial_000.mcap", "ssr_l2cd/row/s1/trial_000.mcap"]
+    assert names(view.select([runs], fold="row", trial=0)) == ["ssr_ccd/row/trial_000.mcap",
+                                                                "ssr_l2cd/row/s1/trial_000.mcap"]
     assert view.trial_prefix(view.load([runs / "ssr_l2cd/row/s1/trial_000.mcap"])[0]) == "/ssr_l2cd/row/s1/trial_000"
 
 
@@ -216,8 +218,8 @@ def test_cli_bad_input_one_line_no_rrd(runs, tmp_path, capsys, case):
     (tmp_path / "empty").mkdir(exist_ok=True)
     assert view.main([*args, "--save", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    want = {"missing": "no such file or folder", "not_mcap": "not an MCAP file", "no_match": "none of the 4 trial records",
-            "empty_dir": "no trial records"}[case]
+    want = {"missing": "no such file or folder", "not_mcap": "not an MCAP file",
+            "no_match": "none of the 4 trial records", "empty_dir": "no trial records"}[case]
     assert len(err) == 1 and err[0].startswith("ssr.view: ") and want in err[0]
     assert not out.exists()
 

@@ -3,11 +3,11 @@ import numpy as np
 import pytest
 
 from ssr.core.config import TASKS, load_env, load_profile
+from ssr.core.geometry import face_yaw, nearest_rotation, pixel_to_world, world_to_pixel
 from ssr.core.types import Action
 from ssr.world.demonstrator import SCRIPTS, Oracle
 from ssr.world.env import BlockWorld
 from ssr.world.tasks import TASK_SPECS
-from ssr.core.geometry import face_yaw, nearest_rotation, pixel_to_world, world_to_pixel
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ it is (uncommitted changes included). Benchmarks default to world, spotq and ssr
 checkout then REV, ...); every run is a fresh ``python -m ssr.bench BENCH`` subprocess with its
 side's tree as cwd and first on PYTHONPATH (each side's ``ssr`` import is checked once before
 timing), and the same environment otherwise, OMP/MKL thread variables included. KEY=VALUE options go
-to each benchmark that takes them (``ssr.bench.OPTIONS``: trials, seed: world; repeats: spotq, ssr;
+to each benchmark that takes them (``ssr.bench.cli.OPTIONS``: trials, seed: world; repeats: spotq, ssr;
 profile: all); an old REV that does not take one fails like any failing run.
 
 Prints a table of the headline figures (``FIGURES``): per side the median and range over rounds,
@@ -127,11 +127,12 @@ def git(*args: str) -> str:
 
 def machine() -> dict:
     try:
-        cpu = next(l.split(":", 1)[1].strip() for l in Path("/proc/cpuinfo").read_text().splitlines()
-                   if l.startswith("model name"))
+        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                   if line.startswith("model name"))
     except (OSError, StopIteration):
         cpu = "unknown"
-    return {"cpu": cpu, "nproc": len(os.sched_getaffinity(0)), "threads_env": {v: os.environ.get(v) for v in THREAD_VARS}}
+    return {"cpu": cpu, "nproc": len(os.sched_getaffinity(0)),
+            "threads_env": {v: os.environ.get(v) for v in THREAD_VARS}}
 
 
 def side_env(tree: Path, side: str) -> dict:
@@ -162,7 +163,8 @@ def run_bench(tree: Path, side: str, bench: str, kw: dict[str, str]) -> dict:
         return json.loads(lines[-1])
     except (ValueError, IndexError):
         tail = "\n".join((p.stderr.strip().splitlines() or lines)[-20:])
-        print(f"--- {bench} on {side} ({' '.join(args)}), exit {p.returncode}; stderr tail:\n{tail}\n---", file=sys.stderr)
+        print(f"--- {bench} on {side} ({' '.join(args)}), exit {p.returncode}; stderr tail:\n{tail}\n---",
+              file=sys.stderr)
         why = f"exit {p.returncode}" if p.returncode else "no JSON last line"
         raise Stop(f"error: {bench} failed on the {side} side ({why}); A/B stopped", 1) from None
 
@@ -198,7 +200,8 @@ def ab(rev: str, benches: list[str], rounds: int, kw: dict[str, str]) -> dict:
             figures = {fig: {"path": path, **summarize([v[fig] for v in values["rev"]],
                                                        [v[fig] for v in values["checkout"]], better)}
                        for fig, path, better in FIGURES[bench]}
-            summary["benchmarks"][bench] = {"figures": figures, "loadavg": {"start": load0, "end": list(os.getloadavg())}}
+            summary["benchmarks"][bench] = {"figures": figures,
+                                            "loadavg": {"start": load0, "end": list(os.getloadavg())}}
     except subprocess.CalledProcessError as e:
         raise Stop(f"error: {' '.join(e.cmd[3:5])} failed: {(e.stderr or '').strip()[-300:]}", 1) from None
     finally:

@@ -2,12 +2,13 @@
 
     python -m ssr.bench world [trials=N] [seed=S] [profile=cpu]   # physics, rendering, oracle
     python -m ssr.bench spotq [profile=cpu] [repeats=5]           # Q-network cost and training speed (median)
-    python -m ssr.bench ssr [profile=cpu] [repeats=R] [px=96] [rotations=16] [exact=1]   # one SSR decision, cached vs literal
+    python -m ssr.bench ssr [profile=cpu] [repeats=R] [px=96] [rotations=16] [exact=1]   # an SSR decision
     python -m ssr.bench topple [profile=cpu] [towers=N]           # off-centre grasps on unstack towers
-    python -m ssr.bench sweep [trials=3] [n_jobs=2] [rounds=1]   # one worker vs joblib, side by side (ssr.bench_sweep)
-    python -m ssr.bench ab REV [world|spotq|ssr ...] [rounds=3] [KEY=VALUE ...]  # REV vs this checkout (ssr.bench_ab)
+    python -m ssr.bench sweep [trials=3] [n_jobs=2] [rounds=1]   # one worker vs joblib, side by side (ssr.bench.sweep)
+    python -m ssr.bench ab REV [world|spotq|ssr ...] [rounds=3] [KEY=VALUE ...]  # REV vs this checkout (ssr.bench.ab)
 
-Run on an otherwise idle machine; each figure is a median over repeats where noted.
+Run on an otherwise idle machine; each figure is a median over repeats where noted. Options are
+typed key=value pairs (``ssr.core.keyvalue``): a typo or a wrong type is one line, exit 2.
 """
 from __future__ import annotations
 
@@ -15,18 +16,55 @@ import json
 import resource
 import sys
 import time
+from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
 
 from ssr.core.config import TASKS, load_profile
 from ssr.core.geometry import resolution
+from ssr.core.keyvalue import UsageError, at_least, key_values
 
 
-# The KEY=VALUE options each benchmark takes (ssr.bench.ab passes each benchmark only its own).
-OPTIONS = {"world": {"trials", "seed", "profile"}, "spotq": {"profile", "repeats"},
-           "ssr": {"profile", "repeats", "px", "rotations", "exact"},
-           "topple": {"profile", "towers"}, "sweep": {"trials", "n_jobs", "rounds", "methods"}}
+@dataclass
+class WorldArgs:
+    profile: str = "cpu"
+    trials: int = 50
+    seed: int = 0
+
+
+@dataclass
+class SpotqArgs:
+    profile: str = "cpu"
+    repeats: int = 5
+
+
+@dataclass
+class SSRArgs:
+    profile: str = "cpu"
+    repeats: int = 5
+    px: int | None = None          # another grid for the grid study (random-init embedders)
+    rotations: int | None = None
+    exact: bool = False               # the float64 reference distance path
+
+
+@dataclass
+class ToppleArgs:
+    profile: str = "cpu"
+    towers: int = 5
+
+
+@dataclass
+class SweepArgs:
+    trials: int = 3
+    n_jobs: int = 2
+    rounds: int = 1
+    methods: str = "ssr_ccd,ssr_l2cd,spot_q,transporter"
+
+
+# The key=value options of each benchmark (ssr.core.keyvalue); ssr.bench.ab passes each only its own.
+ARGS = {"world": WorldArgs, "spotq": SpotqArgs, "ssr": SSRArgs, "topple": ToppleArgs, "sweep": SweepArgs}
+OPTIONS = {name: {f.name for f in fields(schema)} for name, schema in ARGS.items()}
 
 
 def peak_rss_mb() -> float:
@@ -94,9 +132,9 @@ def bench_world(profile_name: str = "cpu", trials: int = 50, seed: int = 0) -> d
 def _synthetic_ssr_inputs(profile, n_embedders: int = 3, n_demos: int = 2):
     """Random-init embedders and random demo frames for a grid without trained checkpoints: a
     decision's cost does not depend on the weights or the pictures."""
+    from ssr.core.types import Action
     from ssr.methods.spotq.network import QNetwork
     from ssr.methods.spotq.policy import SpotQEmbedder
-    from ssr.core.types import Action
 
     px, R = profile.world.heightmap_px, profile.world.n_rotations
     rng = np.random.default_rng(0)
@@ -134,8 +172,8 @@ def bench_ssr(profile_name: str = "cpu", repeats: int = 5, px: int | None = None
 
     px / rotations: another action grid than the profile's, with random-init embedders and random
     demo frames (no checkpoints needed). exact: the full float64 distance maps (the reference)."""
-    from ssr.methods.see_spot_run.policy import SSRPolicy
     from ssr.core.types import Observation
+    from ssr.methods.see_spot_run.policy import SSRPolicy
     from ssr.world.tasks import TASK_SPECS
 
     overrides = {k: v for k, v in (("heightmap_px", px), ("n_rotations", rotations)) if v is not None}
@@ -144,8 +182,8 @@ def bench_ssr(profile_name: str = "cpu", repeats: int = 5, px: int | None = None
     if overrides:
         embedders, demos = _synthetic_ssr_inputs(profile)
     else:
-        from ssr.records.demos import load_demos
         from ssr.methods import load_embedders
+        from ssr.records.demos import load_demos
 
         embedders = load_embedders(fold, profile)
         demos = load_demos(fold, profile_name, profile.eval.n_demos)
@@ -183,30 +221,32 @@ def main(argv: list[str] | None = None) -> int:
         print(__doc__)
         print("error: choose one of: world, spotq, ssr, topple, sweep, ab", file=sys.stderr)
         return 2
-    what, kw = argv[0], dict(a.split("=", 1) for a in argv[1:])
-    allowed = OPTIONS[what]
-    if set(kw) - allowed:
-        print(f"error: unknown option(s) {sorted(set(kw) - allowed)} for {what}; valid: {sorted(allowed)}", file=sys.stderr)
+    what = argv[0]
+    try:
+        extra, a = key_values(argv[1:], ARGS[what])
+        if extra:
+            raise UsageError(f"{what} takes key=value options only, not {' '.join(extra)!r}")
+        for key in ("trials", "repeats", "towers", "n_jobs", "rounds", "px", "rotations"):
+            at_least(key, getattr(a, key, None), 1)
+    except UsageError as e:
+        print(f"error: {what}: {e}", file=sys.stderr)
         return 2
-    profile = kw.get("profile", "cpu")
     if what == "world":
-        result = bench_world(profile, int(kw.get("trials", 50)), int(kw.get("seed", 0)))
+        result = bench_world(a.profile, a.trials, a.seed)
     elif what == "ssr":
-        grid = {k: int(kw[k]) for k in ("px", "rotations") if k in kw}
-        result = bench_ssr(profile, int(kw.get("repeats", 5)), grid.get("px"), grid.get("rotations"),
-                           kw.get("exact", "0") in ("1", "true"))
+        result = bench_ssr(a.profile, a.repeats, a.px, a.rotations, a.exact)
     elif what == "sweep":
-        from ssr.bench.sweep import main as sweep_main
+        from ssr.bench.sweep import bench_sweep
 
-        result = sweep_main(kw)
+        result = bench_sweep(a.trials, a.n_jobs, a.rounds, a.methods)
     elif what == "topple":
         from ssr.bench.topple import bench_topple
 
-        result = bench_topple(profile, int(kw.get("towers", 5)))
+        result = bench_topple(a.profile, a.towers)
     else:
         from ssr.bench.spotq import bench_spotq
 
-        result = bench_spotq(profile, repeats=int(kw.get("repeats", 5)))
+        result = bench_spotq(a.profile, repeats=a.repeats)
     print(json.dumps(result))
     return 0
 

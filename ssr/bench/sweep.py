@@ -21,7 +21,6 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
-DEFAULT_METHODS = "ssr_ccd,ssr_l2cd,spot_q,transporter"
 
 
 def _run(methods: str, trials: int, n_jobs: int, out: Path) -> dict:
@@ -41,7 +40,7 @@ def _run(methods: str, trials: int, n_jobs: int, out: Path) -> dict:
             "trial_s": round(trial_s, 2), "overhead_per_job_s": round((wall * n_jobs - trial_s) / max(1, jobs), 2)}
 
 
-def bench_sweep(trials: int = 3, n_jobs: int = 2, rounds: int = 1, methods: str = DEFAULT_METHODS) -> dict:
+def bench_sweep(trials: int, n_jobs: int, rounds: int, methods: str) -> dict:
     runs: dict[int, list[dict]] = {1: [], n_jobs: []}
     order = [1, n_jobs]
     for r in range(rounds):
@@ -55,16 +54,3 @@ def bench_sweep(trials: int = 3, n_jobs: int = 2, rounds: int = 1, methods: str 
     return {"methods": methods, "trials": trials, "n_jobs": n_jobs, "rounds": rounds, "runs": runs,
             "median_wall_s": {str(w): m for w, m in med.items()}, "speedup": round(med[1] / med[n_jobs], 3),
             "cpus": os.cpu_count(), "loadavg": os.getloadavg()}
-
-
-def main(kw: dict[str, str]) -> dict:
-    def positive(key: str, default: int) -> int:
-        try:
-            value = int(kw.get(key, default))
-        except ValueError:
-            raise SystemExit(f"error: {key}={kw[key]!r} must be an integer >= 1") from None
-        if value < 1:
-            raise SystemExit(f"error: {key}={value} must be an integer >= 1")
-        return value
-    return bench_sweep(positive("trials", 3), positive("n_jobs", 2), positive("rounds", 1),
-                       kw.get("methods", DEFAULT_METHODS))

@@ -47,7 +47,8 @@ def save_checkpoint(path: str | os.PathLike, payload: dict, sidecar: dict) -> di
 def read_sidecar(path: str | os.PathLike) -> dict:
     side = sidecar_path(path)
     if not side.exists():
-        raise CheckpointError(f"checkpoint sidecar {side} is missing; re-create the checkpoint with its training command")
+        raise CheckpointError(f"checkpoint sidecar {side} is missing; "
+                              "re-create the checkpoint with its training command")
     try:
         return json.loads(side.read_text())
     except json.JSONDecodeError as e:
@@ -67,7 +68,8 @@ def load_checkpoint(path: str | os.PathLike, make_cmd: str | None = None, verify
         actual = sha256_file(path)
         if meta.get("sha256") != actual:
             raise CheckpointError(
-                f"checkpoint {path} has sha256 {actual[:12]}... but its sidecar says {str(meta.get('sha256'))[:12]}...; "
+                f"checkpoint {path} has sha256 {actual[:12]}... "
+                f"but its sidecar says {str(meta.get('sha256'))[:12]}...; "
                 "the file is corrupt or was replaced. Restore it from git or re-train it.")
     try:
         import torch

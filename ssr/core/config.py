@@ -158,7 +158,8 @@ def validate_profile(prof: Profile) -> None:
     if prof.spotq.trunk not in ("small", "densenet121"):
         raise ValueError(f"spotq.trunk={prof.spotq.trunk!r}: valid: small, densenet121")
     if not 0.0 <= prof.spotq.eval_dense_from <= 1.0:
-        raise ValueError(f"spotq.eval_dense_from={prof.spotq.eval_dense_from}: must be in [0, 1] (a fraction of train_actions)")
+        raise ValueError(f"spotq.eval_dense_from={prof.spotq.eval_dense_from}: must be in [0, 1] "
+                         "(a fraction of train_actions)")
     if prof.spotq.optimizer not in ("sgd", "adam"):
         raise ValueError(f"spotq.optimizer={prof.spotq.optimizer!r}; valid: sgd, adam")
     if prof.eval.trials < 1 or prof.eval.n_demos < 1:

@@ -28,7 +28,7 @@ import threading
 import time
 import uuid
 from pathlib import Path
-from typing import Iterator, Optional
+from typing import Iterator
 
 HEARTBEAT_S = 30.0
 STALE_S = 600.0
@@ -43,7 +43,7 @@ def _boot_id() -> str:
         return ""
 
 
-def _start_ticks(pid: int) -> Optional[int]:
+def _start_ticks(pid: int) -> int | None:
     """Start time of ``pid`` in clock ticks since boot, or None (no /proc, or no such process)."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
@@ -69,7 +69,7 @@ def folder_lock(out: str | os.PathLike) -> Iterator[None]:
         os.close(fd)  # releases the lock
 
 
-def read_claim(path: Path) -> Optional[dict]:
+def read_claim(path: Path) -> dict | None:
     """The claim's JSON, or None when it is empty, unreadable or not JSON."""
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
@@ -83,7 +83,7 @@ def read_claim(path: Path) -> Optional[dict]:
     return info if isinstance(info, dict) else None
 
 
-def holder_gone(info: Optional[dict], age_s: float, stale_s: float = STALE_S) -> bool:
+def holder_gone(info: dict | None, age_s: float, stale_s: float = STALE_S) -> bool:
     """True when the process that wrote ``info`` is known to be gone (module docstring)."""
     if info is None:
         return age_s > _UNREADABLE_GRACE_S
@@ -131,7 +131,7 @@ class Claim:
         self.release()
 
 
-def _create(path: Path) -> Optional[Claim]:
+def _create(path: Path) -> Claim | None:
     try:
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
     except FileExistsError:
@@ -151,7 +151,7 @@ def claim_path(record: str | os.PathLike) -> Path:
     return record.with_name(record.name + SUFFIX)
 
 
-def try_claim(record: str | os.PathLike, out: str | os.PathLike, stale_s: float = STALE_S) -> Optional[Claim]:
+def try_claim(record: str | os.PathLike, out: str | os.PathLike, stale_s: float = STALE_S) -> Claim | None:
     """Claim the trial whose record is ``record`` (in the sweep folder ``out``); None when another
     live process holds it. A stale claim is taken over (module docstring)."""
     path = claim_path(record)
@@ -170,7 +170,7 @@ def try_claim(record: str | os.PathLike, out: str | os.PathLike, stale_s: float 
         return _create(path)
 
 
-def _replace_symlink(path: Path) -> Optional[Claim]:
+def _replace_symlink(path: Path) -> Claim | None:
     """A symlink planted at a claim's name is removed (unlinking never touches its target)."""
     path.unlink()
     return _create(path)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import importlib
 import re
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable
 
 _VIDEO = re.compile(r"^(first:(?P<n>[0-9]+)|all)$")
 VIDEO_HOOK = ("ssr.viz.video", "write_trial_video")
@@ -25,7 +25,7 @@ class HookError(ValueError):
     """A video/view option that is malformed or whose module is not available."""
 
 
-def parse_video(spec: Optional[str]) -> Optional[int]:
+def parse_video(spec: str | None) -> int | None:
     """None -> None (no videos); ``first:N`` -> N (N >= 1); ``all`` -> a number above any trial count."""
     if spec is None:
         return None
@@ -35,7 +35,7 @@ def parse_video(spec: Optional[str]) -> Optional[int]:
     return int(m.group("n")) if m.group("n") else 1 << 30
 
 
-def parse_view(spec: Optional[str]) -> bool:
+def parse_view(spec: str | None) -> bool:
     if spec is None:
         return False
     if spec != "live":
@@ -51,7 +51,7 @@ def _hook(module: str, name: str, option: str) -> Callable[..., None]:
     return fn
 
 
-def check_available(video: Optional[str], view: Optional[str]) -> None:
+def check_available(video: str | None, view: str | None) -> None:
     """Raise HookError when a requested hook's module or function is missing."""
     if parse_video(video) is not None:
         _hook(*VIDEO_HOOK, f"video={video}")

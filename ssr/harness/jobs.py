@@ -20,7 +20,7 @@ import os
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Optional
+from typing import TYPE_CHECKING
 
 from omegaconf import OmegaConf
 
@@ -47,11 +47,11 @@ class Job:
     env: EnvCfg
     trials: range
     out: Path
-    overwrite: Optional[str]
+    overwrite: str | None
     threads: int
     progress_bar: bool
-    video: Optional[str]
-    view: Optional[str]
+    video: str | None
+    view: str | None
 
     @property
     def label(self) -> str:
@@ -103,7 +103,8 @@ def plan(job: Job, policy: Policy) -> list[TrialPlan]:
     for t in job.trials:
         inputs = trial_inputs(**common, trial=t, trial_seed=trial_seed(job.profile, job.fold, t))
         path = trial_path(job.out, job.method, job.fold, t, job.env.name, job.policy_seed)
-        ident = {"method": job.method, "fold": job.fold, "env": job.env.name, "trial": t, "policy_seed": job.policy_seed}
+        ident = {"method": job.method, "fold": job.fold, "env": job.env.name, "trial": t,
+                 "policy_seed": job.policy_seed}
         fp = fingerprint(inputs)
         trials.append(TrialPlan(t, path, path.relative_to(job.out).as_posix(), ident, inputs, fp,
                                 inspect(path, ident, fp)))
@@ -229,7 +230,8 @@ def _run(job: Job) -> dict:
     from ssr.methods import build_method
 
     torch.set_num_threads(job_threads(job.threads))
-    policy = build_method(job.method, job.fold, job.profile, job.env, policy_seed=job.policy_seed, **asdict(job.options))
+    policy = build_method(job.method, job.fold, job.profile, job.env, policy_seed=job.policy_seed,
+                          **asdict(job.options))
     trials = plan(job, policy)
     done = reconcile(job, trials)
     return execute(job, policy, trials, done)

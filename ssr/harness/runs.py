@@ -25,7 +25,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Mapping, Optional
+from typing import Iterable, Mapping
 
 from ssr.harness.claims import folder_lock
 from ssr.records import RecordError, RunLayout, read_trial_summary, to_jsonable, validate_trial
@@ -41,7 +41,7 @@ class RecordState:
     detail: why a record is damaged."""
 
     kind: str
-    summary: Optional[dict] = None
+    summary: dict | None = None
     detail: str = ""
 
 
@@ -131,7 +131,7 @@ def upsert_row(out: Path, row: Mapping) -> None:
                 f.write(_line(row) + "\n")
 
 
-def sync_index(out: Path, known: Mapping[str, Mapping] | None = None) -> Optional[str]:
+def sync_index(out: Path, known: Mapping[str, Mapping] | None = None) -> str | None:
     """Rewrite the index from the records when it disagrees with them; returns why, or None.
 
     ``known``: {relative path: summary} already read from records; a row that differs from its

@@ -32,7 +32,7 @@ import traceback
 import typing
 from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
-from typing import Any, Callable, List, Optional, Sequence
+from typing import Any, Callable, List, Sequence
 
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Glob, Override, ValueType
@@ -41,7 +41,7 @@ from hydra.errors import HydraException, MissingConfigException
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from ssr.core.config import CONF_DIR, TASKS
+from ssr.core.config import CONF_DIR, TASKS, validate_profile
 
 _NO_CHECK = {"-h", "--help", "--hydra-help", "-sc", "--shell-completion", "-i", "--info", "--version"}
 
@@ -81,14 +81,37 @@ class App:
     expands: tuple[str, ...]
     check: Callable[[DictConfig], Any]
     label: Callable[[DictConfig], str]
-    summary: Callable[[Sequence[Any]], Optional[str]]
+    summary: Callable[[Sequence[Any]], str | None]
     interrupted: Callable[[Sequence[Any], float], str]
-    script: Optional[str] = None
-    normalize: Optional[Callable[[list[str]], tuple[list[str], Optional[str]]]] = None
-    check_overrides: Optional[Callable[[Sequence[str]], None]] = None
+    script: str | None = None
+    normalize: Callable[[list[str]], tuple[list[str], str | None]] | None = None
+    check_overrides: Callable[[Sequence[str]], None] | None = None
 
 
-def load_app(spec: Optional[str]) -> App:
+def check_name(key: str, value: str, valid: Sequence[str], prog: str) -> None:
+    """BadInput when a job's ``key`` is ``all`` (only the sweeper expands it) or not in ``valid``."""
+    if value == "all":
+        raise BadInput(f"{key}=all reached a job: run it through `{prog}` (its sweeper expands all)")
+    if value not in valid:
+        raise BadInput(f"unknown {key} {value!r}; valid: {', '.join(valid)}, all")
+
+
+def check_profile(profile) -> None:
+    """BadInput naming the profile key whose value is impossible (``ssr.core.config.validate_profile``)."""
+    try:
+        validate_profile(profile)
+    except ValueError as e:
+        raise BadInput(f"profile.{e}") from None
+
+
+def run_command_line(app: App, main: Callable[[], Any]) -> None:
+    """An app's entry point: names and keys are checked first (one line, exit 2), then Hydra
+    (``main``, the app's ``@hydra.main`` function) runs with the command line as given."""
+    check_command_line(sys.argv[1:], app)
+    main()
+
+
+def load_app(spec: str | None) -> App:
     """The :class:`App` named ``module:attribute`` (``hydra.sweeper.app``)."""
     if not spec or ":" not in str(spec):
         fail(f"hydra.sweeper.app={spec!r}: the app's config must name its hooks as module:attribute "
@@ -121,7 +144,7 @@ def choices(group: str) -> list[str]:
     return names
 
 
-def default_choice(config_name: str, group: str) -> Optional[str]:
+def default_choice(config_name: str, group: str) -> str | None:
     """The option of ``group`` that the primary config ``conf/<config_name>.yaml`` picks when the
     command line names none."""
     for entry in OmegaConf.load(CONF_DIR / f"{config_name}.yaml").get("defaults", []):
@@ -267,7 +290,7 @@ def writable_dir(path: Path, key: str, what: str) -> None:
 # ------------------------------------------------------------------------ the sweep of jobs
 
 
-def job_list(arguments: Sequence[str], app: App, max_batch_size: Optional[int] = None) -> list[list[list[str]]]:
+def job_list(arguments: Sequence[str], app: App, max_batch_size: int | None = None) -> list[list[list[str]]]:
     """Batches of jobs (each job a list of overrides) for a command line's overrides: ``all``
     expanded, Hydra's cartesian product, repeated jobs dropped."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper

@@ -102,8 +102,9 @@ def run_trial(method: str, policy: Policy, fold: str, trial: int, profile: Profi
             rec.log_scene(step, scene_boxes(world.scene))
             seq = progress[1:]
             summary = TrialRow(method=method, fold=fold, task=fold, env=env_cfg.name, trial=int(trial),
-                               seed=seed, policy_seed=int(policy_seed), success=bool(res.success), n_actions=world.n_actions,
-                               ideal_actions=tasks.TASK_SPECS[fold].ideal_actions, max_progress=int(max(progress)),
+                               seed=seed, policy_seed=int(policy_seed), success=bool(res.success),
+                               n_actions=world.n_actions, ideal_actions=tasks.TASK_SPECS[fold].ideal_actions,
+                               max_progress=int(max(progress)),
                                progress_seq=seq, had_reversal=had_reversal(fold, progress),
                                train_steps=int(policy.train_steps),
                                annotated_actions=int(policy.annotated_actions),

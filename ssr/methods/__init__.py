@@ -61,8 +61,8 @@ def _ssr(mode: str) -> Builder:
 def _ssr_ft(mode: str) -> Builder:
     def build(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int, options: SSRFinetunedOptions) -> Policy:
         from ssr.core.checkpoints import sha256_file
-        from ssr.records.demos import demo_path, load_demos
         from ssr.methods.spotq.finetune import load_finetuned
+        from ssr.records.demos import demo_path, load_demos
 
         n = profile.eval.n_demos
         demos = load_demos(fold, profile.name, n)
@@ -155,8 +155,9 @@ def build_method(name: str, fold: str, profile: Profile, env_cfg: EnvCfg | None 
     check_task(fold)
     policy = METHODS[name].build(fold, profile, env_cfg or EnvCfg(), int(policy_seed), method_options(name, options))
     if not isinstance(policy, Policy):
-        raise TypeError(f"method {name}'s builder returned {type(policy).__name__}, which is not an ssr.methods.protocol."
-                        "Policy (reset, act, train_steps, annotated_actions, checkpoint_hashes, demo_hashes)")
+        raise TypeError(f"method {name}'s builder returned {type(policy).__name__}, "
+                        "which is not an ssr.methods.protocol.Policy "
+                        "(reset, act, train_steps, annotated_actions, checkpoint_hashes, demo_hashes)")
     return policy
 
 

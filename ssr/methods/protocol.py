@@ -22,7 +22,7 @@ Every key is the method's own; the harness and the viewers read these when prese
 """
 from __future__ import annotations
 
-from typing import Mapping, Optional, Protocol, runtime_checkable
+from typing import Mapping, Protocol, runtime_checkable
 
 from ssr.core.types import Action, Observation
 
@@ -47,7 +47,7 @@ class Policy(Protocol):
         for SSR and TransporterNet, the test task's trial actions for SPOT-Q, 0 when none."""
 
     @property
-    def checkpoint_hashes(self) -> Mapping[str, Optional[str]]:
+    def checkpoint_hashes(self) -> Mapping[str, str | None]:
         """``{name: sha256}`` of every checkpoint the policy loaded (``spotq-<task>`` for a SPOT-Q
         network, ``transporter`` for a TransporterNet model; None for a network made in memory):
         in every trial's fingerprint, so a retrained checkpoint makes its trials "changed"."""

@@ -66,8 +66,19 @@ from ssr.records.cli import main
 from ssr.records.integrity import check_data_crc, recovered_path, validate_trial, write_recovered
 from ssr.records.metadata import PACKAGES, provenance
 from ssr.records.reader import TrialRecord, read_trial, read_trial_metadata, read_trial_summary, recover_trial
-from ssr.records.schema import (JSON_SCHEMAS, MAGIC, NOMINAL_ENV, PROFILE, ROW_FIELDS, STEP_IN_SEQUENCE, STEP_NS,
-                                RecordError, RunLayout, TrialRow, to_jsonable)
+from ssr.records.schema import (
+    JSON_SCHEMAS,
+    MAGIC,
+    NOMINAL_ENV,
+    PROFILE,
+    ROW_FIELDS,
+    STEP_IN_SEQUENCE,
+    STEP_NS,
+    RecordError,
+    RunLayout,
+    TrialRow,
+    to_jsonable,
+)
 from ssr.records.writer import OBSERVERS, TrialWriter
 
 __all__ = ["JSON_SCHEMAS", "MAGIC", "NOMINAL_ENV", "OBSERVERS", "PACKAGES", "PROFILE", "ROW_FIELDS", "STEP_IN_SEQUENCE",

@@ -15,7 +15,6 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 
@@ -49,7 +48,7 @@ class Demo:
     variant: str
     steps: list[DemoStep] = field(default_factory=list)
     source: str = "scripted"
-    sha256: Optional[str] = None   # of the file it was loaded from (None: not from a file)
+    sha256: str | None = None   # of the file it was loaded from (None: not from a file)
 
     def step_at(self, progress: int, primitive: str) -> DemoStep:
         """The step taken at ``progress`` with ``primitive``; DemoError names what is missing."""
@@ -79,7 +78,7 @@ def sidecar_path(path: str | Path) -> Path:
     return Path(path).with_suffix(".json")
 
 
-def make_command(task: str, profile_name: str, n: Optional[int] = None) -> str:
+def make_command(task: str, profile_name: str, n: int | None = None) -> str:
     """The command that (re)makes a task's scripted demos."""
     return f"python -m ssr.demos task={task}" + (f" n={n}" if n is not None else "") + f" profile={profile_name}"
 
@@ -119,8 +118,8 @@ def save_demo(demo: Demo, path: Path, profile: Profile) -> Path:
     return path
 
 
-def load_demo(path: str | Path, task: Optional[str] = None, make_cmd: Optional[str] = None,
-              profile_name: Optional[str] = None) -> Demo:
+def load_demo(path: str | Path, task: str | None = None, make_cmd: str | None = None,
+              profile_name: str | None = None) -> Demo:
     """Read one demo file, checked against its sidecar (sha256, and ``task`` / ``profile_name``
     when given).
 
@@ -142,7 +141,8 @@ def load_demo(path: str | Path, task: Optional[str] = None, make_cmd: Optional[s
         raise DemoError(f"demo sidecar {side} is unreadable ({e}){again}") from None
     actual = sha256_file(path)
     if meta.get("sha256") != actual:
-        raise DemoError(f"demo {path} has sha256 {actual[:12]}... but its sidecar says {str(meta.get('sha256'))[:12]}...: "
+        raise DemoError(f"demo {path} has sha256 {actual[:12]}... "
+                        f"but its sidecar says {str(meta.get('sha256'))[:12]}...: "
                         f"the file is corrupt or was replaced{again}")
     if task is not None and meta.get("task") != task:
         raise DemoError(f"demo {path} is a demo of {meta.get('task')!r} (its sidecar says so), not of {task!r}{again}")
@@ -156,11 +156,12 @@ def load_demo(path: str | Path, task: Optional[str] = None, make_cmd: Optional[s
     if trial.get("kind") != "demo":
         raise DemoError(f"{path} is not a demo record (metadata kind={trial.get('kind')!r}){again}")
     if trial.get("task") != meta.get("task"):
-        raise DemoError(f"demo {path} records task {trial.get('task')!r} but its sidecar says {meta.get('task')!r}{again}")
+        raise DemoError(f"demo {path} records task {trial.get('task')!r} "
+                        f"but its sidecar says {meta.get('task')!r}{again}")
     colors, heights = rec.images["/live/color"], rec.images["/live/depth"]
     hs = [heights[k] for k in sorted(heights)]
-    demo = Demo(trial["task"], int(trial["seed"]), trial.get("variant", "default"), source=trial.get("source", "scripted"),
-                sha256=actual)
+    demo = Demo(trial["task"], int(trial["seed"]), trial.get("variant", "default"),
+                source=trial.get("source", "scripted"), sha256=actual)
     for k, st in enumerate(rec.steps):
         a = st["action"]
         demo.steps.append(DemoStep(colors[k], depth_stack(hs, k), Action(a["primitive"], a["rot"], a["row"], a["col"]),

@@ -16,8 +16,18 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from ssr.records.annotations import (decision_point, log_line, pair_label, pair_mark, pixel_point, raw_image,
-                                     rematch, scene_update, stamp, step_text)
+from ssr.records.annotations import (
+    decision_point,
+    log_line,
+    pair_label,
+    pair_mark,
+    pixel_point,
+    raw_image,
+    rematch,
+    scene_update,
+    stamp,
+    step_text,
+)
 from ssr.records.metadata import encode_metadata, provenance
 from ssr.records.schema import JSON_SCHEMAS, PROFILE, ROW_FIELDS, STEP_IN_SEQUENCE, RecordError, json_bytes
 
@@ -72,7 +82,7 @@ class TrialWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         try:  # never write through a symlink planted at the temporary name
             fd = os.open(self.tmp_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o644)
-        except OSError as e:
+        except OSError:
             if self.tmp_path.is_symlink():
                 raise RecordError(f"{self.tmp_path} is a symlink (to {os.readlink(self.tmp_path)}); refusing to "
                                   "write a record through it: remove it") from None
@@ -95,7 +105,8 @@ class TrialWriter:
             self._notify("close", exc_type is None and self._summary_written)
         if exc_type is None:
             if not self._summary_written:
-                raise RecordError(f"TrialWriter closed without log_summary(); the partial record stays at {self.tmp_path}")
+                raise RecordError("TrialWriter closed without log_summary(); "
+                                  f"the partial record stays at {self.tmp_path}")
             os.replace(self.tmp_path, self.path)
 
     # -- plumbing

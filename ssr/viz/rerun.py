@@ -49,10 +49,9 @@ import rerun.blueprint as rrb
 
 from ssr import records as record
 from ssr.core.geometry import resolution
-from ssr.viz.palette import (A_D_RGB, ACTION_RGB, CHOSEN_RGB, FRAME_RGB, MATCH_RGB, NORMAL_RGB, POINTS_RGB,
-                             REMATCH_RGB)
-from ssr.viz.fig5 import Layout, PairMarks, action_jaw, decision_marks, steps, world_value
 from ssr.records import NOMINAL_ENV, RecordError, RunLayout, TrialRecord, read_trial, read_trial_summary, to_jsonable
+from ssr.viz.fig5 import Layout, PairMarks, action_jaw, decision_marks, steps, world_value
+from ssr.viz.palette import A_D_RGB, ACTION_RGB, CHOSEN_RGB, FRAME_RGB, MATCH_RGB, NORMAL_RGB, POINTS_RGB, REMATCH_RGB
 
 APP_ID = "ssr_view"
 
@@ -247,7 +246,7 @@ class TrialLogger:
         """``decision``: the decision dict; each pair's demo frame from its ``demo_color`` or ``demos[k]``."""
         self._at(step)
         rec, r = self.rec, self._radius()
-        pairs, chosen = _pairs_with_demos(decision, demos), decision.get("chosen")
+        pairs = _pairs_with_demos(decision, demos)
         live = self.color.get(int(step))
         if self.layout is None:
             demo0 = next((p["demo_color"] for p in pairs if p.get("demo_color") is not None), None)

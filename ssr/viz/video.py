@@ -23,9 +23,8 @@ from matplotlib import colormaps
 from PIL import Image, ImageDraw, ImageFont
 
 from ssr.core.geometry import resolution
-from ssr.viz.palette import A_D_RGB, ACTION_RGB, BG, DIM, FG, MATCH_RGB, POINTS_RGB, REMATCH_RGB
 from ssr.viz.fig5 import Layout, PairMarks, StepView, action_jaw, decision_marks, steps, world_value
-from ssr.records import read_trial
+from ssr.viz.palette import A_D_RGB, ACTION_RGB, BG, DIM, FG, MATCH_RGB, POINTS_RGB, REMATCH_RGB
 
 PAD = 10
 

@@ -18,8 +18,8 @@ from typing import Callable
 
 import numpy as np
 
-from ssr.core.types import Action, Observation
 from ssr.core.geometry import X_MAX, X_MIN, face_yaw, in_workspace, nearest_rotation, rotation_angle, world_to_pixel
+from ssr.core.types import Action, Observation
 from ssr.world.scene import FINGER_HALF, MAX_OPENING
 from ssr.world.tasks import TASK_SPECS
 
@@ -187,7 +187,7 @@ class Oracle:
             self.correction[key] = corr * min(1.0, 0.03 / max(np.linalg.norm(corr), 1e-9))
 
     def _place(self, poses, held: int, target: np.ndarray) -> Action:
-        px, R = self.world.px, self.world.n_rot
+        px = self.world.px
         anchor_yaw = face_yaw(poses[self.anchor[0], 3:])
         want = anchor_yaw - self.rel_yaw
         rot = self._clearest_rot(poses, target[:2], [want, want + np.pi / 2], skip={held}, tip_z=target[2] - 0.02)

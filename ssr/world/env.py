@@ -32,11 +32,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ssr.core.config import EnvCfg, Profile, check_task
+from ssr.core.geometry import X_MAX, X_MIN, in_workspace
 from ssr.core.types import Action, Observation
 from ssr.world import tasks
 from ssr.world.camera import HeightmapCamera
 from ssr.world.change import change_detected
-from ssr.core.geometry import X_MAX, X_MIN, in_workspace
 from ssr.world.primitives import PLACE_CLEARANCE, Gripper, action_pose
 from ssr.world.scene import BLOCK_COLORS, BlockSpec, Scene
 from ssr.world.shift import Perturbation

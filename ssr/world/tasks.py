@@ -81,7 +81,7 @@ class TaskSpec:
     start: str
     variants: tuple[str, ...]
     ideal_actions: int
-    place_dilation_m: Optional[float]
+    place_dilation_m: float | None
     place_release_m: float
 
     def __post_init__(self):
@@ -93,8 +93,10 @@ class TaskSpec:
             raise ValueError(f"task {self.name}: give the demonstrator at least one variant")
 
 
+# mutable twin of the yaml part of TaskSpec so OmegaConf can merge into it in struct mode (and ssr.pretrain's task
+# group)
 @dataclass
-class TaskCfg:  # mutable twin of the yaml part of TaskSpec so OmegaConf can merge into it in struct mode (and ssr.pretrain's task group)
+class TaskCfg:
     name: str = "???"
     ideal_actions: int = 6
     place_dilation_m: Optional[float] = None

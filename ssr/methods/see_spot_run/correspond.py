@@ -324,7 +324,8 @@ def f_corr_full(H_d: ArrayLike, a_d: int, H_l: ArrayLike, xy, mode: str, valid_d
 def f_corr(H_d: ArrayLike, a_d: int, H_l: ArrayLike, xy, mode: str, valid_d=None, valid_l=None, *,
            ccd_reference: str = "demo_action", smooth_sigma_px: float = 0.0,
            grid: Sequence[int] | None = None) -> tuple[int, float]:
-    """The correspondence contract (docs/architecture.md): -> (a_l, delta). See :func:`f_corr_full` for the arguments."""
+    """The correspondence contract (docs/architecture.md): -> (a_l, delta). See :func:`f_corr_full` for
+    the arguments."""
     r = f_corr_full(H_d, a_d, H_l, xy, mode, valid_d, valid_l, ccd_reference=ccd_reference,
                     smooth_sigma_px=smooth_sigma_px, grid=grid)
     return r.a_l, r.delta

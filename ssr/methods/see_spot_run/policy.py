@@ -32,12 +32,19 @@ from typing import Callable, Protocol, Sequence
 import numpy as np
 import torch
 
-from ssr.methods.see_spot_run.correspond import (CCD_QUANTUM_M, CCD_REFERENCES, MODES, TIE_BREAKS, ASEMap, f_corr_maps,
-                             select_pair_ties)
-from ssr.core.types import Action, Observation
-from ssr.records.demos import DemoError
 from ssr.core.geometry import action_xy, pixel_to_world, unflat_index
+from ssr.core.types import Action, Observation
+from ssr.methods.see_spot_run.correspond import (
+    CCD_QUANTUM_M,
+    CCD_REFERENCES,
+    MODES,
+    TIE_BREAKS,
+    ASEMap,
+    f_corr_maps,
+    select_pair_ties,
+)
 from ssr.methods.spotq.policy import spotq_hashes
+from ssr.records.demos import DemoError
 
 MaskFn = Callable[[np.ndarray, str, "float | None", int], np.ndarray]
 
@@ -91,8 +98,8 @@ class SSRPolicy:
     primitive, place_dilation_m, px) -> (px, px) bool``; default ``ssr.methods.spotq.masks.action_mask``.
     masks: apply the masks to live and demo maps (the original's behaviour); False = ablation.
     tie_break: "first" (the original's argmin order) or "l2cd" (exact CCD ties broken by L2CD).
-    exact: build the full float64 distance maps (``ssr.methods.see_spot_run.correspond``'s reference; the same decisions,
-    slower: for benchmarking).
+    exact: build the full float64 distance maps (``ssr.methods.see_spot_run.correspond``'s reference; the same
+    decisions, slower: for benchmarking).
     train_steps, annotated_actions: the costs Table 4 reports (``ssr.methods.protocol.Policy``), as
     the builder counts them: 0 steps for SSR (no training on the test task), the fine-tuning steps
     for SSR-ft; the demos' actions for both.

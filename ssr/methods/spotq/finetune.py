@@ -42,20 +42,20 @@ import zlib
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import Callable, Optional, Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
 
 from ssr.core.checkpoints import REPO, CheckpointError, read_sidecar
 from ssr.core.config import check_task, load_profile
+from ssr.core.geometry import PRIMITIVES
+from ssr.core.types import Action
 from ssr.methods.spotq.loss import spotq_loss
 from ssr.methods.spotq.masks import action_mask
 from ssr.methods.spotq.network import QNetwork
 from ssr.methods.spotq.policy import CHECKPOINT_DIR, SpotQEmbedder, load_spotq_file
 from ssr.methods.spotq.rewards import action_outcome, masked_max, trial_rewards, two_step_label
-from ssr.core.types import Action
-from ssr.core.geometry import PRIMITIVES
 
 PAIRS = 3
 
@@ -111,7 +111,7 @@ def finetune_command(fold: str, profile_name: str, seed: int = 0, train: Layers 
 
 
 def load_finetuned(base: str, fold: str, profile_name: str, checkpoint_dir: str | Path | None = None,
-                   seed: int = 0, train: Layers | str = Layers.all, demo_sha256s: Optional[Sequence[str]] = None,
+                   seed: int = 0, train: Layers | str = Layers.all, demo_sha256s: Sequence[str] | None = None,
                    device: str = "cpu") -> SpotQEmbedder:
     """Base policy ``base`` fine-tuned on ``fold``'s demos, as an embedder named ``<base>-ft-<fold>``.
 
@@ -144,13 +144,13 @@ class Transition:
     color: np.ndarray            # (px, px, 3) uint8
     depth: np.ndarray            # (px, px, 3) float32 m
     action: Action
-    next_color: Optional[np.ndarray]
-    next_depth: Optional[np.ndarray]
+    next_color: np.ndarray | None
+    next_depth: np.ndarray | None
     reward: float                # SPOT progress reward r_k
     trial_reward: float          # SPOT trial reward R_k over the demo
 
 
-def demo_transitions(demo, final: Optional[tuple[np.ndarray, np.ndarray]], fold: str,
+def demo_transitions(demo, final: tuple[np.ndarray, np.ndarray] | None, fold: str,
                      discount: float) -> list[Transition]:
     """The 2 x PAIRS transitions of one demo (``ssr.records.demos.Demo``); ``final``: the (colour, depth)
     frame after the last action, or None."""
@@ -173,7 +173,7 @@ QFn = Callable[[np.ndarray, np.ndarray, str], torch.Tensor]
 
 
 def step_label(t: Transition, use_trial_reward: bool, q_fn: QFn, discount: float,
-               place_dilation_m: Optional[float], px: int) -> float:
+               place_dilation_m: float | None, px: int) -> float:
     """Label of one demo transition (module docstring). q_fn(colour, depth, primitive) -> (R, px, px)."""
     if use_trial_reward:
         return float(t.trial_reward)
@@ -268,7 +268,7 @@ def _copy(net: QNetwork) -> dict:
     return {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
 
 
-def finetune(net: QNetwork, demos: Sequence, finals: Sequence[Optional[tuple]], fold: str, base: str,
+def finetune(net: QNetwork, demos: Sequence, finals: Sequence[tuple | None], fold: str, base: str,
              recipe: FinetuneRecipe, seed: int, profile_name: str, progress_bar: bool = False) -> FinetuneResult:
     """Fine-tune ``net`` (base policy ``base``, modified in place) on ``fold``'s demos."""
     from tqdm import tqdm
@@ -287,7 +287,7 @@ def finetune(net: QNetwork, demos: Sequence, finals: Sequence[Optional[tuple]], 
     use_trial = base in recipe.trial_reward_bases
     q_fn = lambda c, d, p: net.q_maps(c, d, p).cpu()  # noqa: E731 - the current weights, eval BN
     losses, samples, snapshots, pending = [], [], [], {}
-    best: Optional[tuple[int, float, dict]] = None
+    best: tuple[int, float, dict] | None = None
     t0 = time.monotonic()
     for i in tqdm(range(recipe.steps), desc=f"finetune {base} on {fold}", unit="step", disable=not progress_bar):
         n, pair, k = int(rng.integers(len(demos))), int(rng.integers(PAIRS)), int(rng.integers(2))

@@ -17,7 +17,6 @@ Object pixels are those higher than ``OBJECT_HEIGHT_M`` above the table.
 from __future__ import annotations
 
 import math
-from typing import Optional
 
 import numpy as np
 from scipy.ndimage import binary_dilation
@@ -40,7 +39,7 @@ def dilation_radius_px(place_dilation_m: float, px: int) -> int:
     return max(1, side // 2)
 
 
-def action_mask(height: np.ndarray, primitive: str, place_dilation_m: Optional[float], px: int) -> np.ndarray:
+def action_mask(height: np.ndarray, primitive: str, place_dilation_m: float | None, px: int) -> np.ndarray:
     """Where ``primitive`` may act, as a (px, px) bool array (True = allowed).
 
     height: (px, px) float heights above the table in metres (``Observation.height``).

@@ -36,7 +36,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import asdict
-from typing import Iterable, Optional, Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 import torch
@@ -44,8 +44,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from ssr.core.config import SpotQCfg, WorldCfg
-from ssr.methods.spotq.trunks import INPUT_ZOOM, build_trunk, init_weights
 from ssr.core.geometry import PRIMITIVES, rotation_angle
+from ssr.methods.spotq.trunks import INPUT_ZOOM, build_trunk, init_weights
 
 ASE_DIM = 64
 COLOR_MEAN = (0.485, 0.456, 0.406)
@@ -97,7 +97,7 @@ class PrimitiveNet(nn.Module):
     ``ase(c, d)``: (B, 3, S, S) x 2 normalised -> (B, 64, S/stride, S/stride) post-BN-ReLU ASE.
     ``final``: the 1x1 conv 64 -> 1 without bias (the "final linear layer")."""
 
-    def __init__(self, trunk: str, width: int, densenet_weights: Optional[str]):
+    def __init__(self, trunk: str, width: int, densenet_weights: str | None):
         super().__init__()
         self.color_trunk = build_trunk(trunk, width, densenet_weights)
         self.depth_trunk = build_trunk(trunk, width, densenet_weights)
@@ -208,7 +208,7 @@ class QNetwork(nn.Module):
         k = self.crop
         return x[:, :, k:k + self.px, k:k + self.px]
 
-    def _rotations(self, rotations: Optional[Iterable[int]]) -> list[int]:
+    def _rotations(self, rotations: Iterable[int] | None) -> list[int]:
         return list(range(self.n_rotations)) if rotations is None else [int(r) for r in rotations]
 
     def _chunks(self, color, depth, primitive: str, rotations):
@@ -226,19 +226,20 @@ class QNetwork(nn.Module):
                                                 self._angles(chunk))
 
     # ---------------------------------------------------------------- public API
-    def q_maps(self, color, depth, primitive: str, rotations: Optional[Iterable[int]] = None) -> torch.Tensor:
+    def q_maps(self, color, depth, primitive: str, rotations: Iterable[int] | None = None) -> torch.Tensor:
         """Q values of one observation: (len(rotations) or R, px, px) float32 (no grad, eval BN)."""
         was_training = self.training
         self.eval()
         try:
             with torch.no_grad():
                 net = self._net(primitive)
-                out = [self._to_pixels(net.final(ase))[:, 0] for _, ase in self._chunks(color, depth, primitive, rotations)]
+                out = [self._to_pixels(net.final(ase))[:, 0]
+                       for _, ase in self._chunks(color, depth, primitive, rotations)]
         finally:
             self.train(was_training)
         return torch.cat(out, 0) if out else torch.zeros(0, self.px, self.px, device=self.device)
 
-    def embed(self, color, depth, primitive: str, rotations: Optional[Iterable[int]] = None) -> torch.Tensor:
+    def embed(self, color, depth, primitive: str, rotations: Iterable[int] | None = None) -> torch.Tensor:
         """ASEs of one observation: (len(rotations) or R, px, px, 64) float32 (no grad, eval BN).
 
         The paper profile's full map is 16 x 224 x 224 x 64 x 4 B = 205 MB per primitive."""
@@ -246,7 +247,8 @@ class QNetwork(nn.Module):
         self.eval()
         try:
             with torch.no_grad():
-                out = [self._to_pixels(ase).permute(0, 2, 3, 1) for _, ase in self._chunks(color, depth, primitive, rotations)]
+                out = [self._to_pixels(ase).permute(0, 2, 3, 1)
+                       for _, ase in self._chunks(color, depth, primitive, rotations)]
         finally:
             self.train(was_training)
         return torch.cat(out, 0) if out else torch.zeros(0, self.px, self.px, ASE_DIM, device=self.device)

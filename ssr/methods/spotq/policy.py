@@ -12,16 +12,16 @@ from __future__ import annotations
 
 from dataclasses import asdict, fields
 from pathlib import Path
-from typing import Callable, Iterable, Optional
+from typing import Callable, Iterable
 
 import numpy as np
 import torch
 
 from ssr.core.checkpoints import REPO, CheckpointError, load_checkpoint
 from ssr.core.config import Profile, SpotQCfg, WorldCfg, check_task, load_profile
+from ssr.core.types import Action, Observation
 from ssr.methods.spotq.masks import action_mask
 from ssr.methods.spotq.network import QNetwork
-from ssr.core.types import Action, Observation
 
 CHECKPOINT_DIR = REPO / "checkpoints"
 FORMAT_VERSION = 1
@@ -61,8 +61,8 @@ class SpotQEmbedder:
     depth (px, px, 3) metres; outputs are CPU float32 tensors.
     """
 
-    def __init__(self, net: QNetwork, name: str, sha256: Optional[str] = None, train_steps: int = 0,
-                 annotated_actions: int = 0, sidecar: Optional[dict] = None):
+    def __init__(self, net: QNetwork, name: str, sha256: str | None = None, train_steps: int = 0,
+                 annotated_actions: int = 0, sidecar: dict | None = None):
         self.net = net.eval()
         self.name = name
         self.sha256 = sha256
@@ -84,7 +84,7 @@ class SpotQEmbedder:
         return self.net.final_weight(primitive).cpu()
 
 
-def spotq_hashes(embedders: Iterable[SpotQEmbedder]) -> dict[str, Optional[str]]:
+def spotq_hashes(embedders: Iterable[SpotQEmbedder]) -> dict[str, str | None]:
     """``{"spotq-<name>": sha256}``: the names under which a policy lists its SPOT-Q networks
     (``ssr.methods.protocol.Policy.checkpoint_hashes``)."""
     return {f"spotq-{e.name}": e.sha256 for e in embedders}
@@ -95,7 +95,7 @@ def _cfg(cls, values: dict):
     return cls(**{k: v for k, v in values.items() if k in names})
 
 
-def load_spotq_file(path: str | Path, make_cmd: Optional[str] = None, expect_world: Optional[WorldCfg] = None,
+def load_spotq_file(path: str | Path, make_cmd: str | None = None, expect_world: WorldCfg | None = None,
                     device: str = "cpu") -> SpotQEmbedder:
     """Load one SPOT-Q checkpoint (sha256-verified against its sidecar, weights_only=True).
 
@@ -111,16 +111,16 @@ def load_spotq_file(path: str | Path, make_cmd: Optional[str] = None, expect_wor
                                                                                 expect_world.n_rotations):
         hint = f" Re-create it with: {make_cmd}" if make_cmd else ""
         raise CheckpointError(
-            f"checkpoint {path} was trained for {world.heightmap_px} px / {world.n_rotations} rotations but the profile "
-            f"uses {expect_world.heightmap_px} px / {expect_world.n_rotations} rotations.{hint}")
+            f"checkpoint {path} was trained for {world.heightmap_px} px / {world.n_rotations} rotations "
+            f"but the profile uses {expect_world.heightmap_px} px / {expect_world.n_rotations} rotations.{hint}")
     net = QNetwork(world, spotq)
     try:
         net.load_state_dict(state, strict=True)
     except RuntimeError as e:
         raise CheckpointError(f"checkpoint {path} does not match the SPOT-Q network ({e})") from e
     # channels_last: measured 10-25 % faster convolutions on one CPU core (python -m ssr.bench spotq)
-    return SpotQEmbedder(net.to(device, memory_format=torch.channels_last), task, meta.get("sha256"), meta.get("train_steps", 0),
-                         meta.get("annotated_actions", 0), meta)
+    return SpotQEmbedder(net.to(device, memory_format=torch.channels_last), task, meta.get("sha256"),
+                         meta.get("train_steps", 0), meta.get("annotated_actions", 0), meta)
 
 
 def load_spotq(task: str, profile_name: str, checkpoint_dir: str | Path | None = None,
@@ -134,7 +134,7 @@ def load_spotq(task: str, profile_name: str, checkpoint_dir: str | Path | None =
                            pretrain_command(task, profile_name, seed), expect_world=profile.world, device=device)
 
 
-def spotq_payload(net: QNetwork, task: str, profile: Profile, state_dict: Optional[dict] = None) -> dict:
+def spotq_payload(net: QNetwork, task: str, profile: Profile, state_dict: dict | None = None) -> dict:
     """What a shipped SPOT-Q checkpoint holds (tensors and plain values only)."""
     return {"format": FORMAT_VERSION, "task": task, "profile": profile.name,
             "world": asdict(profile.world), "spotq": asdict(profile.spotq),
@@ -149,7 +149,7 @@ class SpotQPolicy:
 
     method = "spot_q"
 
-    def __init__(self, embedder: SpotQEmbedder, place_dilation_m: Optional[float]):
+    def __init__(self, embedder: SpotQEmbedder, place_dilation_m: float | None):
         self.embedder = embedder
         self.place_dilation_m = place_dilation_m
         self.trial_info: dict = {}
@@ -163,7 +163,7 @@ class SpotQPolicy:
         return self.embedder.annotated_actions
 
     @property
-    def checkpoint_hashes(self) -> dict[str, Optional[str]]:
+    def checkpoint_hashes(self) -> dict[str, str | None]:
         return spotq_hashes([self.embedder])
 
     @property
@@ -190,7 +190,7 @@ class SpotQPolicy:
 
 
 def evaluate_greedy(policy: SpotQPolicy, world, seeds: list[int],
-                    on_trial: Optional[Callable[[int, bool, int], None]] = None) -> dict:
+                    on_trial: Callable[[int, bool, int], None] | None = None) -> dict:
     """Run one greedy trial per seed on ``world`` (a BlockWorld); the world ends each trial.
 
     Returns {"success_rate", "n", "successes", "actions"}; on_trial(seed, success, n_actions)

@@ -20,8 +20,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ssr.core.types import Action
 from ssr.core.geometry import PRIMITIVES
+from ssr.core.types import Action
 
 P_ALL = 0.05
 POWER_A = 2.0

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ssr.world.change import CHANGE_FRACTION, CHANGE_MAX_M, CHANGE_MIN_M, change_detected  # noqa: F401 (re-export)
 from ssr.core.geometry import PRIMITIVES
+from ssr.world.change import CHANGE_FRACTION, CHANGE_MAX_M, CHANGE_MIN_M, change_detected  # noqa: F401 (re-export)
 from ssr.world.tasks import TASK_SPECS, classify_transition
 
 BASE_REWARD = {"grasp": 1.0, "place": 1.0}

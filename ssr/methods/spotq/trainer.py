@@ -50,23 +50,30 @@ import time
 import zlib
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable
 
 import numpy as np
 import torch
 
 from ssr.core.checkpoints import REPO, git_commit, read_sidecar, save_checkpoint
 from ssr.core.config import TASKS, Profile, check_task
+from ssr.core.types import Action, Observation
 from ssr.methods.spotq.loss import spotq_loss
 from ssr.methods.spotq.masks import action_mask
 from ssr.methods.spotq.network import QNetwork
-from ssr.methods.spotq.policy import (SpotQEmbedder, SpotQPolicy, checkpoint_path, evaluate_greedy, masked_argmax,
-                              pretrain_command, spotq_payload)
+from ssr.methods.spotq.policy import (
+    SpotQEmbedder,
+    SpotQPolicy,
+    checkpoint_path,
+    evaluate_greedy,
+    masked_argmax,
+    pretrain_command,
+    spotq_payload,
+)
 from ssr.methods.spotq.reload import DeclineWatch
 from ssr.methods.spotq.replay import ReplayBuffer
 from ssr.methods.spotq.rewards import action_outcome, change_detected, masked_max, trial_rewards, two_step_label
 from ssr.methods.training import ResumeError, TrainingRun, load_state, save_state
-from ssr.core.types import Action, Observation
 from ssr.world.tasks import TASK_SPECS
 
 RUN_ROOT = REPO / "runs" / "pretrain"
@@ -218,11 +225,11 @@ class SpotQTrainer(TrainingRun):
         self.c = Counters()
         self.trial = TrialLog()
         self.curve: list[dict] = []
-        self.best: Optional[dict] = None      # best validated snapshot {"actions", "success_rate", "n", "state_dict"}
+        self.best: dict | None = None         # best validated snapshot {"actions", "success_rate", "n", "state_dict"}
         self.validations: list[dict] = []     # every validation: {"actions", "success_rate", "val_actions"}
         self.finished = False
         self.watch = DeclineWatch()           # running rates for the reload rule and the progress bar
-        self.reload_target: Optional[dict] = None   # {"actions", "rate", "state_dict", "optim"}
+        self.reload_target: dict | None = None   # {"actions", "rate", "state_dict", "optim"}
         self.reloads: list[dict] = []
 
     # ------------------------------------------------------------------ setup
@@ -404,7 +411,7 @@ class SpotQTrainer(TrainingRun):
             self.c.place_successes += success
             self.watch.record("place", success)
 
-    def _close_trial(self, partial: bool, success: bool = False, end_reason: Optional[str] = None) -> None:
+    def _close_trial(self, partial: bool, success: bool = False, end_reason: str | None = None) -> None:
         """Give the trial's actions their SPOT trial rewards and, unless partial, log the trial."""
         t = self.trial
         if not t.rewards:
@@ -456,7 +463,7 @@ class SpotQTrainer(TrainingRun):
                 "grasp": rate(w["grasp"]), "place": rate(w["place"]), "reloads": len(self.reloads)}
 
     # ------------------------------------------------------------------ validation and shipping
-    def validate(self, state_dict: Optional[dict] = None) -> dict:
+    def validate(self, state_dict: dict | None = None) -> dict:
         """Greedy success on the validation seeds (profile world, max_trial_actions actions each)."""
         net = self.net
         if state_dict is not None:
@@ -525,7 +532,7 @@ class SpotQTrainer(TrainingRun):
         return save_checkpoint(self.shipped_path, payload, sidecar)
 
     # ------------------------------------------------------------------ resume
-    def save_resume(self, plot: Optional[bool] = None) -> None:
+    def save_resume(self, plot: bool | None = None) -> None:
         """Atomically write the resume state, learning_curve.csv and (if plot; None: when the last
         plot is PLOT_EVERY_S old) learning_curve.png."""
         if plot is None:
@@ -585,7 +592,8 @@ class SpotQTrainer(TrainingRun):
     def _check_compatible(self, state: dict) -> None:
         if state.get("format") != RESUME_FORMAT or state.get("task") != self.task \
                 or int(state.get("seed", 0)) != self.seed:
-            raise ResumeError(f"{self.resume_path} is not a resume file of task {self.task} seed {self.seed}; delete it or use another run_dir")
+            raise ResumeError(f"{self.resume_path} is not a resume file of task {self.task} seed {self.seed}; "
+                              "delete it or use another run_dir")
         old, new = state["config"], asdict(self.profile)
         diffs = []
         for section, value in new.items():

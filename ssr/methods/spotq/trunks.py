@@ -24,7 +24,6 @@ from __future__ import annotations
 import re
 from collections import OrderedDict
 from pathlib import Path
-from typing import Optional
 
 import torch
 import torch.nn.functional as F
@@ -137,7 +136,7 @@ class DenseNet121Trunk(nn.Module):
     stride = 32
     GROWTH, BLOCKS, BN_SIZE, STEM, COMPRESSION = 32, (6, 12, 24, 16), 4, 64, 0.5
 
-    def __init__(self, weights: Optional[str] = None):
+    def __init__(self, weights: str | None = None):
         super().__init__()
         feats: OrderedDict[str, nn.Module] = OrderedDict([
             ("conv0", nn.Conv2d(3, self.STEM, 7, stride=2, padding=3, bias=False)),
@@ -204,7 +203,7 @@ def init_weights(module: nn.Module) -> None:
             nn.init.zeros_(m.bias)
 
 
-def build_trunk(name: str, width: int, densenet_weights: Optional[str] = None) -> nn.Module:
+def build_trunk(name: str, width: int, densenet_weights: str | None = None) -> nn.Module:
     """A new trunk by name ("small" or "densenet121"); unknown names raise listing the valid ones."""
     if name == "small":
         return SmallTrunk(width)

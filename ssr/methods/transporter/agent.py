@@ -109,7 +109,8 @@ class TransporterPolicy:
         decision = {
             "method": self.name, "primitive": obs.primitive, "place_source": source,
             "pick": {k: plan["pick"][k] for k in keys}, "place": {k: plan["place"][k] for k in keys},
-            "points": [{"px": [plan["pick"]["row"], plan["pick"]["col"]], "label": "pick", "score": plan["pick"]["score"]},
+            "points": [{"px": [plan["pick"]["row"], plan["pick"]["col"]], "label": "pick",
+                        "score": plan["pick"]["score"]},
                        {"px": [plan["place"]["row"], plan["place"]["col"]], "label": "place",
                         "score": plan["place"]["score"]}],
             "time_s": round(time.perf_counter() - t0, 4),

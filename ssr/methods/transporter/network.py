@@ -9,8 +9,8 @@ import math
 
 import numpy as np
 import torch
-from torch import nn
 import torch.nn.functional as F
+from torch import nn
 
 from ssr.core.geometry import flat_index, nearest_rotation, rotation_angle, unflat_index
 from ssr.methods.transporter.attention import Attention

@@ -23,9 +23,10 @@ from tqdm import tqdm
 from ssr.core.checkpoints import REPO, save_checkpoint
 from ssr.core.config import Profile, check_task
 from ssr.core.types import Action
-from ssr.methods.transporter.augment import sample_se2, se2_warp_image
 from ssr.methods.training import TrainingRun, load_state, save_state, stop_on_signals
+from ssr.methods.transporter.augment import sample_se2, se2_warp_image
 from ssr.methods.transporter.network import FORMAT, TransporterModel, preprocess
+
 
 class TransporterTrainError(RuntimeError):
     """Bad demos, or a resume state that does not match the request."""
@@ -59,7 +60,8 @@ def samples_from_demos(demos: Sequence, px: int, n_rotations: int) -> list[Sampl
     for demo in demos:
         steps = list(demo.steps)
         if not steps or len(steps) % 2:
-            raise TransporterTrainError(f"demo seed={demo.seed}: {len(steps)} steps; expected alternating grasp, place pairs")
+            raise TransporterTrainError(f"demo seed={demo.seed}: {len(steps)} steps; "
+                                        "expected alternating grasp, place pairs")
         for i in range(0, len(steps), 2):
             g, p = steps[i], steps[i + 1]
             if g.action.primitive != "grasp" or p.action.primitive != "place":
@@ -69,8 +71,9 @@ def samples_from_demos(demos: Sequence, px: int, n_rotations: int) -> list[Sampl
             g.action.validate(n_rotations, px), p.action.validate(n_rotations, px)
             color, depth = np.asarray(g.color), np.asarray(g.depth)
             if color.shape != (px, px, 3) or depth.shape != (px, px, 3):
-                raise TransporterTrainError(f"demo seed={demo.seed} step {i}: color {color.shape}, depth {depth.shape}; "
-                                            f"the profile needs ({px}, {px}, 3) (demos made with another profile?)")
+                raise TransporterTrainError(f"demo seed={demo.seed} step {i}: color {color.shape}, "
+                                            f"depth {depth.shape}; the profile needs ({px}, {px}, 3) "
+                                            "(demos made with another profile?)")
             out.append(Sample(color.astype(np.uint8), depth[..., 0].astype(np.float32), g.action, p.action,
                               int(demo.seed), i))
     return out

@@ -21,12 +21,11 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Optional, Sequence
 
-import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from ssr.core.config import CONF_DIR, TASKS, Profile
-from ssr.harness.sweeper import App, BadInput, JobFailed, check_name, check_profile, run_command_line, typed
+from ssr.core.config import TASKS, Profile
+from ssr.harness.sweeper import App, BadInput, JobFailed, check_name, check_profile, hydra_app, typed
 from ssr.methods.spotq.finetune import FinetuneRecipe
 
 
@@ -187,14 +186,7 @@ APP = App(prog="python -m ssr.finetune", config_name="finetune", groups=("fold",
           expands=("fold",), check=resolve, label=_label, summary=lambda results: None, interrupted=_interrupted)
 
 
-@hydra.main(config_path=str(CONF_DIR), config_name="finetune", version_base="1.3")
-def main(cfg: DictConfig) -> list[dict]:
-    return run_job(cfg)
-
-
-def cli() -> None:
-    """Entry point (``python -m ssr.finetune``; ``run_command_line``)."""
-    run_command_line(APP, main)
+main, cli = hydra_app(APP, run_job)   # python -m ssr.finetune
 
 
 if __name__ == "__main__":

@@ -27,11 +27,10 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Optional, Sequence
 
-import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from ssr.core.config import CONF_DIR, TASKS, Profile
+from ssr.core.config import TASKS, Profile
 from ssr.core.provenance import REPO
 from ssr.harness.sweeper import (
     App,
@@ -39,7 +38,8 @@ from ssr.harness.sweeper import (
     JobFailed,
     check_name,
     check_profile,
-    run_command_line,
+    hydra_app,
+    runs_kept,
     typed,
     writable_dir,
 )
@@ -145,30 +145,18 @@ def _label(cfg: DictConfig) -> str:
 
 def _interrupted(jobs: Sequence[PretrainJob], t0: float) -> str:
     """How many runs shipped their checkpoint or saved their resume state since t0, and where."""
-    def since(p: Path) -> bool:
-        return p.exists() and p.stat().st_mtime >= t0
-
-    done = [j for j in jobs if since(j.checkpoint)]
-    saved = [j for j in jobs if j not in done and since(j.run_dir / "resume.pt")]
+    kept = runs_kept([j.checkpoint for j in jobs], [j.run_dir / "resume.pt" for j in jobs], t0)
     roots = ", ".join(dict.fromkeys(str(j.run_dir.parent.parent) for j in jobs))
     every = sorted({j.profile.spotq.checkpoint_every_s for j in jobs})
     when = "after every action" if every == [0.0] else f"every {'/'.join(f'{x:g}' for x in every)} s"
-    return (f"{len(done)} of {len(jobs)} run(s) finished and {len(saved)} more saved their resume state in this run "
-            f"({roots}); a run's actions since its last save ({when}) are redone")
+    return f"{kept} ({roots}); a run's actions since its last save ({when}) are redone"
 
 
 APP = App(prog=PROG, script="ssr-pretrain", config_name="pretrain", groups=("task", "profile"), expands=("task",),
           check=resolve, label=_label, summary=lambda results: None, interrupted=_interrupted)
 
 
-@hydra.main(config_path=str(CONF_DIR), config_name="pretrain", version_base="1.3")
-def main(cfg: DictConfig) -> dict:
-    return run_job(cfg)
-
-
-def cli() -> None:
-    """Entry point (``python -m ssr.pretrain``, ``ssr-pretrain``; ``run_command_line``)."""
-    run_command_line(APP, main)
+main, cli = hydra_app(APP, run_job)   # python -m ssr.pretrain, ssr-pretrain (ssr.cli)
 
 
 if __name__ == "__main__":

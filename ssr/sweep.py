@@ -24,11 +24,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
-import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig
 
-from ssr.core.config import CONF_DIR, TASKS, EnvCfg, Profile
+from ssr.core.config import TASKS, EnvCfg, Profile
 from ssr.harness.jobs import Job, bar_position, job_threads  # noqa: F401 (re-exported)
 from ssr.harness.sweeper import (  # noqa: F401 (re-exported)
     App,
@@ -38,7 +37,7 @@ from ssr.harness.sweeper import (  # noqa: F401 (re-exported)
     choices,
     default_choice,
     group_values,
-    run_command_line,
+    hydra_app,
     typed,
     writable_dir,
 )
@@ -250,14 +249,7 @@ APP = App(prog="python -m ssr.sweep", script="ssr-sweep", config_name="sweep",
           check_overrides=_check_option_keys)
 
 
-@hydra.main(config_path=str(CONF_DIR), config_name="sweep", version_base="1.3")
-def main(cfg: DictConfig) -> dict:
-    return run_job(cfg)
-
-
-def cli() -> None:
-    """Entry point (``python -m ssr.sweep``, ``ssr-sweep``; ``run_command_line``)."""
-    run_command_line(APP, main)
+main, cli = hydra_app(APP, run_job)   # python -m ssr.sweep, ssr-sweep
 
 
 if __name__ == "__main__":

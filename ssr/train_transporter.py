@@ -16,25 +16,14 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Optional, Sequence
 
-import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
-from ssr.core.config import CONF_DIR, TASKS, Profile
+from ssr.core.config import TASKS, Profile
 from ssr.core.provenance import REPO
-from ssr.harness.sweeper import (
-    App,
-    BadInput,
-    JobFailed,
-    check_name,
-    check_profile,
-    run_command_line,
-    typed,
-    writable_dir,
-)
+from ssr.harness import sweeper as sw
 
 PROG = "python -m baselines.transporter.train"
 SUMMARY_KEYS = ("fold", "profile", "seed", "train_steps", "annotated_actions", "final_loss", "wall_time_s", "sha256")
@@ -59,17 +48,17 @@ ConfigStore.instance().store(name="train_transporter_schema", node=TransporterTr
 
 def resolve(cfg: DictConfig) -> TransporterTrainCfg:
     """One composed job config, typed and checked; BadInput names what is wrong."""
-    c: TransporterTrainCfg = typed(cfg, TransporterTrainCfg, PROG)
-    check_name("fold", c.fold, TASKS, PROG)
-    check_profile(c.profile)
+    c: TransporterTrainCfg = sw.typed(cfg, TransporterTrainCfg, PROG)
+    sw.check_name("fold", c.fold, TASKS, PROG)
+    sw.check_profile(c.profile)
     if c.seed < 0:
-        raise BadInput(f"seed={c.seed}: training seeds are >= 0")
+        raise sw.BadInput(f"seed={c.seed}: training seeds are >= 0")
     if c.steps is not None and c.steps < 0:
-        raise BadInput(f"steps={c.steps}: must be >= 0")
+        raise sw.BadInput(f"steps={c.steps}: must be >= 0")
     if c.n_demos is not None and c.n_demos < 1:
-        raise BadInput(f"n_demos={c.n_demos}: need at least 1")
-    writable_dir(REPO / c.run_dir, "run_dir", "resume states")
-    writable_dir(REPO / c.checkpoint_dir, "checkpoint_dir", "the shipped checkpoints")
+        raise sw.BadInput(f"n_demos={c.n_demos}: need at least 1")
+    sw.writable_dir(REPO / c.run_dir, "run_dir", "resume states")
+    sw.writable_dir(REPO / c.checkpoint_dir, "checkpoint_dir", "the shipped checkpoints")
     return c
 
 
@@ -92,7 +81,7 @@ def run_job(cfg: DictConfig) -> dict:
         res = train_fold(c.fold, c.profile, c.seed, steps, c.n_demos, c.fresh, REPO / c.run_dir,
                          REPO / c.checkpoint_dir, REPO / c.demo_dir, c.progress_bar)
     except (TransporterTrainError, DemoError) as e:
-        raise JobFailed(str(e).splitlines()[0]) from None
+        raise sw.JobFailed(str(e).splitlines()[0]) from None
     if not res.completed:
         raise KeyboardInterrupt
     meta = res.sidecar
@@ -106,30 +95,17 @@ def _label(cfg: DictConfig) -> str:
 
 
 def _interrupted(jobs: Sequence[TransporterTrainCfg], t0: float) -> str:
-    """How many runs shipped their checkpoint or saved their resume state since t0, and where."""
-    def since(p: Path) -> bool:
-        return p.exists() and p.stat().st_mtime >= t0
-
-    ckpts = [REPO / j.checkpoint_dir / j.profile.name / f"transporter-{j.fold}-s{j.seed}.pt" for j in jobs]
-    resumes = [REPO / j.run_dir / j.profile.name / j.fold / f"s{j.seed}" / "resume.pt" for j in jobs]
-    done = sum(map(since, ckpts))
-    saved = sum(since(r) and not since(c) for c, r in zip(ckpts, resumes))
-    return (f"{done} of {len(jobs)} run(s) finished and {saved} more saved their resume state in this run; "
-            "each run in flight saved its state at the signal")
+    """How many runs shipped their checkpoint or saved their resume state since t0."""
+    kept = sw.runs_kept([REPO / j.checkpoint_dir / j.profile.name / f"transporter-{j.fold}-s{j.seed}.pt" for j in jobs],
+                     [REPO / j.run_dir / j.profile.name / j.fold / f"s{j.seed}" / "resume.pt" for j in jobs], t0)
+    return f"{kept}; each run in flight saved its state at the signal"
 
 
-APP = App(prog=PROG, config_name="train_transporter", groups=("fold", "profile"), expands=("fold",),
+APP = sw.App(prog=PROG, config_name="train_transporter", groups=("fold", "profile"), expands=("fold",),
           check=resolve, label=_label, summary=lambda results: None, interrupted=_interrupted)
 
 
-@hydra.main(config_path=str(CONF_DIR), config_name="train_transporter", version_base="1.3")
-def main(cfg: DictConfig) -> dict:
-    return run_job(cfg)
-
-
-def cli() -> None:
-    """Entry point (``python -m baselines.transporter.train``; ``run_command_line``)."""
-    run_command_line(APP, main)
+main, cli = sw.hydra_app(APP, run_job)   # python -m baselines.transporter.train
 
 
 if __name__ == "__main__":

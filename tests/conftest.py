@@ -72,3 +72,16 @@ def _exclusive(request: pytest.FixtureRequest):
     with open(Path(tempfile.gettempdir()) / f"see-spot-run-tests-{mark.args[0]}.lock", "a") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)   # released when the file closes
         yield
+
+
+def one_line_usage_error(app, argv: list[str], capsys) -> str:
+    """``check_command_line(argv, app)`` must exit 2 with one line on stderr; returns that line."""
+    import pytest
+
+    from ssr.harness.sweeper import check_command_line
+
+    with pytest.raises(SystemExit) as e:
+        check_command_line(argv, app)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and len(err.splitlines()) == 1, err
+    return err.strip()

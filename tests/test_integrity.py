@@ -364,7 +364,10 @@ def test_entry_points_resolve():
         origin = Path(importlib.util.find_spec(module).origin)
         assert origin.is_relative_to(REPO), origin
         tree = ast.parse(origin.read_text())
-        assert func in {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}, target
+        defined = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)} | {
+            e.id for n in tree.body if isinstance(n, ast.Assign) for t in n.targets
+            for e in (t.elts if isinstance(t, ast.Tuple) else [t]) if isinstance(e, ast.Name)}  # main, cli = ...
+        assert func in defined, target
 
 
 @pytest.mark.slow

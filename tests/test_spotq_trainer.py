@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import compose, run_cli
+from conftest import compose, one_line_usage_error, run_cli
 
 pytest.importorskip("pybullet")
 env = pytest.importorskip("ssr.world.env")
 
 from ssr.core.config import load_profile  # noqa: E402
-from ssr.harness.sweeper import BadInput, check_command_line, job_list  # noqa: E402
+from ssr.harness.sweeper import BadInput, job_list  # noqa: E402
 from ssr.methods.spotq.loss import spotq_loss  # noqa: E402
 from ssr.methods.spotq.policy import load_spotq  # noqa: E402
 from ssr.methods.spotq.trainer import SpotQTrainer, epsilon, train_seed, val_seeds  # noqa: E402
@@ -141,10 +141,7 @@ def test_loss_is_huber_at_the_action_plus_the_masked_argmax_term():
     (["seed=x"], "Value 'x' of type 'str' could not be converted to Integer"),
 ])
 def test_cli_names_and_keys_are_checked_in_one_line(capsys, argv, want):
-    with pytest.raises(SystemExit) as e:
-        check_command_line(argv, APP)
-    err = capsys.readouterr().err
-    assert e.value.code == 2 and want in err and len(err.splitlines()) == 1, err
+    assert want in one_line_usage_error(APP, argv, capsys)
 
 
 @pytest.mark.parametrize("override,want", [

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import compose, run_cli  # tests/ is on sys.path (rootdir import mode)
+from conftest import compose, one_line_usage_error, run_cli  # tests/ is on sys.path (rootdir import mode)
 from ssr.core.checkpoints import CheckpointError, load_checkpoint
 from ssr.core.config import load_profile
 from ssr.core.geometry import pixel_to_world, resolution
@@ -190,13 +190,9 @@ def test_bad_demos_are_refused():
     (["stepz=3"], "Key 'stepz' not in 'TransporterTrainCfg'"),
 ])
 def test_cli_errors_are_one_line_naming_the_valid_choices(argv, want, capsys):
-    from ssr.harness.sweeper import check_command_line
     from ssr.train_transporter import APP
 
-    with pytest.raises(SystemExit) as e:
-        check_command_line(argv, APP)
-    err = capsys.readouterr().err.strip()
-    assert e.value.code == 2 and want in err and "\n" not in err, err
+    assert want in one_line_usage_error(APP, argv, capsys)
 
 
 @pytest.mark.slow

@@ -16,7 +16,7 @@ import json
 import resource
 import sys
 import time
-from dataclasses import dataclass, fields
+from dataclasses import field, make_dataclass
 
 import numpy as np
 import torch
@@ -25,46 +25,18 @@ from ssr.core.config import TASKS, load_profile
 from ssr.core.geometry import resolution
 from ssr.core.keyvalue import UsageError, at_least, key_values
 
-
-@dataclass
-class WorldArgs:
-    profile: str = "cpu"
-    trials: int = 50
-    seed: int = 0
-
-
-@dataclass
-class SpotqArgs:
-    profile: str = "cpu"
-    repeats: int = 5
-
-
-@dataclass
-class SSRArgs:
-    profile: str = "cpu"
-    repeats: int = 5
-    px: int | None = None          # another grid for the grid study (random-init embedders)
-    rotations: int | None = None
-    exact: bool = False               # the float64 reference distance path
-
-
-@dataclass
-class ToppleArgs:
-    profile: str = "cpu"
-    towers: int = 5
-
-
-@dataclass
-class SweepArgs:
-    trials: int = 3
-    n_jobs: int = 2
-    rounds: int = 1
-    methods: str = "ssr_ccd,ssr_l2cd,spot_q,transporter"
-
-
-# The key=value options of each benchmark (ssr.core.keyvalue); ssr.bench.ab passes each only its own.
-ARGS = {"world": WorldArgs, "spotq": SpotqArgs, "ssr": SSRArgs, "topple": ToppleArgs, "sweep": SweepArgs}
-OPTIONS = {name: {f.name for f in fields(schema)} for name, schema in ARGS.items()}
+# The key=value options of each benchmark and their defaults (None: an optional int), typed by
+# ssr.core.keyvalue; ssr.bench.ab passes each benchmark only its own.
+DEFAULTS = {
+    "world": {"profile": "cpu", "trials": 50, "seed": 0},
+    "spotq": {"profile": "cpu", "repeats": 5},
+    "ssr": {"profile": "cpu", "repeats": 5, "px": None, "rotations": None, "exact": False},  # px, rotations: a grid
+    "topple": {"profile": "cpu", "towers": 5},
+    "sweep": {"trials": 3, "n_jobs": 2, "rounds": 1, "methods": "ssr_ccd,ssr_l2cd,spot_q,transporter"},
+}
+ARGS = {name: make_dataclass(f"{name.title()}Args", [(k, int | None if v is None else type(v), field(default=v))
+                                                      for k, v in opts.items()]) for name, opts in DEFAULTS.items()}
+OPTIONS = {name: set(opts) for name, opts in DEFAULTS.items()}
 
 
 def peak_rss_mb() -> float:

@@ -104,11 +104,32 @@ def check_profile(profile) -> None:
         raise BadInput(f"profile.{e}") from None
 
 
-def run_command_line(app: App, main: Callable[[], Any]) -> None:
-    """An app's entry point: names and keys are checked first (one line, exit 2), then Hydra
-    (``main``, the app's ``@hydra.main`` function) runs with the command line as given."""
-    check_command_line(sys.argv[1:], app)
-    main()
+def runs_kept(checkpoints: Sequence[Path], resumes: Sequence[Path], t0: float) -> str:
+    """For a training app's Ctrl-C line: how many of the runs (their shipped checkpoints, and
+    their resume states in the same order) finished, and how many more saved their state, since
+    t0 (epoch s)."""
+    def since(p: Path) -> bool:
+        return p.exists() and p.stat().st_mtime >= t0
+
+    done = [since(c) for c in checkpoints]
+    saved = sum(since(r) and not d for r, d in zip(resumes, done))
+    return f"{sum(done)} of {len(done)} run(s) finished and {saved} more saved their resume state in this run"
+
+
+def hydra_app(app: App, run_job: Callable[[DictConfig], Any]) -> tuple[Callable[[], Any], Callable[[], None]]:
+    """An app's two entry points: ``main``, Hydra over ``conf/<app.config_name>.yaml`` calling
+    ``run_job(cfg)`` once per job, and ``cli``, the command line (``python -m <app>``, console
+    scripts): names and keys are checked first (one line, exit 2), then ``main`` runs with the
+    command line as given."""
+    import hydra
+
+    main = hydra.main(config_path=str(CONF_DIR), config_name=app.config_name, version_base="1.3")(run_job)
+
+    def cli() -> None:
+        check_command_line(sys.argv[1:], app)
+        main()
+
+    return main, cli
 
 
 def load_app(spec: str | None) -> App:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -22,23 +23,42 @@ def sidecar_path(path: str | os.PathLike) -> Path:
     return Path(path).with_suffix(".json")
 
 
+def _unique_tmp(path: Path) -> Path:
+    """A new, uniquely named temporary file beside ``path`` (two writers never share one)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    os.close(fd)
+    return Path(tmp)
+
+
+def atomic_torch_save(path: str | os.PathLike, obj) -> str:
+    """``torch.save(obj)`` to ``path`` through a uniquely named temporary file renamed over it;
+    returns the sha256 of the bytes written (hashed before the rename, so it is this writer's)."""
+    import torch  # late: ssr.core imports neither torch nor pybullet
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _unique_tmp(path)
+    try:
+        torch.save(obj, tmp)
+        digest = sha256_file(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return digest
+
+
 def save_checkpoint(path: str | os.PathLike, payload: dict, sidecar: dict) -> dict:
     """Write ``payload`` atomically to ``path`` and ``sidecar`` (+ sha256, commit, time) beside it.
 
     Returns the sidecar as written."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    import torch  # late: ssr.core imports neither torch nor pybullet
-
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
     meta = dict(sidecar)
-    meta["sha256"] = sha256_file(path)
+    meta["sha256"] = atomic_torch_save(path, payload)
     meta.setdefault("commit", git_commit())
     meta["saved_at"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     meta["size_bytes"] = path.stat().st_size
-    stmp = sidecar_path(path).with_suffix(".json.tmp")
+    stmp = _unique_tmp(sidecar_path(path))
     stmp.write_text(json.dumps(meta, indent=2, sort_keys=True, default=str) + "\n")
     os.replace(stmp, sidecar_path(path))
     return meta

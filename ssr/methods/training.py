@@ -9,15 +9,15 @@ states are whole-file atomic: each writer writes its own temporary file beside t
 """
 from __future__ import annotations
 
-import os
 import signal
 import sys
-import tempfile
 import time
 from abc import ABC, abstractmethod
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterator
+
+from ssr.core.checkpoints import atomic_torch_save
 
 
 class ResumeError(RuntimeError):
@@ -26,18 +26,7 @@ class ResumeError(RuntimeError):
 
 def save_state(path: Path, state: dict) -> None:
     """``torch.save(state)`` to ``path`` atomically, through a uniquely named temporary file."""
-    import torch
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(state, f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_torch_save(path, state)
 
 
 def load_state(path: Path) -> dict:

@@ -31,20 +31,25 @@ def _unique_tmp(path: Path) -> Path:
 
 
 def atomic_torch_save(path: str | os.PathLike, obj) -> str:
-    """``torch.save(obj)`` to ``path`` through a uniquely named temporary file renamed over it;
-    returns the sha256 of the bytes written (hashed before the rename, so it is this writer's)."""
+    """``torch.save(obj)`` to ``path`` through a temporary file renamed over it; returns the sha256
+    of the bytes written (hashed before the rename, so it is this writer's).
+
+    The temporary file is ``<path.name>.tmp`` inside a fresh private folder beside ``path``: two
+    writers never share one, and the bytes are those of a plain save, because torch names the
+    records inside its zip archive after the file's stem."""
     import torch  # late: ssr.core imports neither torch nor pybullet
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _unique_tmp(path)
+    folder = Path(tempfile.mkdtemp(dir=path.parent, prefix="." + path.name + "."))
+    tmp = folder / (path.name + ".tmp")
     try:
         torch.save(obj, tmp)
         digest = sha256_file(tmp)
         os.replace(tmp, path)
-    except BaseException:
+    finally:
         tmp.unlink(missing_ok=True)
-        raise
+        folder.rmdir()
     return digest
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Optional, Sequence
 
 from hydra.core.config_store import ConfigStore
@@ -62,29 +63,44 @@ def resolve(cfg: DictConfig) -> TransporterTrainCfg:
     return c
 
 
+def _finished(ckpt: Path, c: TransporterTrainCfg, steps: int) -> dict | None:
+    """The sidecar of a checkpoint already trained as asked (steps, seed, profile, transporter
+    config), else None. The demos enter only through their seeds (as in the resume signature)."""
+    import dataclasses
+
+    from ssr.core.checkpoints import CheckpointError, read_sidecar
+
+    if c.fresh or not ckpt.exists():
+        return None
+    try:
+        meta = read_sidecar(ckpt)
+    except CheckpointError:
+        return None
+    same = (meta.get("train_steps"), meta.get("seed"), meta.get("profile"), meta.get("config", {}).get("transporter"))
+    return meta if same == (steps, c.seed, c.profile.name, dataclasses.asdict(c.profile.transporter)) else None
+
+
 def run_job(cfg: DictConfig) -> dict:
-    """Train (or resume) one (fold, seed) and print its JSON line; returns the checkpoint's sidecar.
-    Raises BadInput or JobFailed (one line each), KeyboardInterrupt when a signal stopped it."""
+    """Train (or resume, or find finished) one (fold, seed) and print its JSON line; returns the
+    checkpoint's sidecar. Raises BadInput or JobFailed (one line each), KeyboardInterrupt when a
+    signal stopped it."""
     c = resolve(cfg)
-    from ssr.core.checkpoints import read_sidecar
+    from ssr.methods.training import ResumeError
     from ssr.methods.transporter.train import TransporterTrainError, train_fold
     from ssr.records.demos import DemoError
 
     ckpt = REPO / c.checkpoint_dir / c.profile.name / f"transporter-{c.fold}-s{c.seed}.pt"
     steps = c.profile.transporter.train_steps if c.steps is None else c.steps
-    if ckpt.exists() and not c.fresh:
-        meta = read_sidecar(ckpt)
-        if meta.get("train_steps") == steps:   # finished with as many steps: nothing to do
-            print(json.dumps({"fold": c.fold, "profile": c.profile.name, **{k: meta.get(k) for k in SUMMARY_KEYS[2:]}}))
-            return meta
-    try:
-        res = train_fold(c.fold, c.profile, c.seed, steps, c.n_demos, c.fresh, REPO / c.run_dir,
-                         REPO / c.checkpoint_dir, REPO / c.demo_dir, c.progress_bar)
-    except (TransporterTrainError, DemoError) as e:
-        raise sw.JobFailed(str(e).splitlines()[0]) from None
-    if not res.completed:
-        raise KeyboardInterrupt
-    meta = res.sidecar
+    meta = _finished(ckpt, c, steps)
+    if meta is None:
+        try:
+            res = train_fold(c.fold, c.profile, c.seed, steps, c.n_demos, c.fresh, REPO / c.run_dir,
+                             REPO / c.checkpoint_dir, REPO / c.demo_dir, c.progress_bar)
+        except (TransporterTrainError, ResumeError, DemoError) as e:
+            raise sw.JobFailed(str(e).splitlines()[0]) from None
+        if not res.completed:
+            raise KeyboardInterrupt
+        meta = res.sidecar
     print(json.dumps({"fold": c.fold, "profile": c.profile.name, **{k: meta.get(k) for k in SUMMARY_KEYS[2:]}}),
           flush=True)
     return meta

@@ -4,8 +4,8 @@ A :class:`TrainingRun` counts its work in units (SPOT-Q: environment actions; Tr
 optimiser steps). :meth:`TrainingRun.loop` does one unit at a time until ``units_total()``,
 writes the resume state every ``checkpoint_every_s`` seconds of wall time, and stops cleanly,
 with the state saved, when ``stop()`` says so (a signal, see :func:`stop_on_signals`). Resume
-states are whole-file atomic: each writer writes its own temporary file beside the target
-(a unique name, so two writers of one path never remove each other's) and renames it over.
+states are whole-file atomic (``ssr.core.checkpoints.atomic_torch_save``: each writer has its
+own temporary file, so two writers of one path never remove each other's).
 """
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ class ResumeError(RuntimeError):
 
 
 def save_state(path: Path, state: dict) -> None:
-    """``torch.save(state)`` to ``path`` atomically, through a uniquely named temporary file."""
+    """``torch.save(state)`` to ``path`` atomically (``atomic_torch_save``)."""
     atomic_torch_save(path, state)
 
 

@@ -238,7 +238,7 @@ def train(demos: Sequence, profile: Profile, *, steps: int | None = None, run_di
 
 def train_fold(fold: str, profile: Profile, seed: int = 0, steps: int | None = None, n_demos: int | None = None,
                fresh: bool = False, run_root: str | os.PathLike = REPO / "runs" / "transporter",
-               checkpoint_root: str | os.PathLike = REPO / "checkpoints", demo_root: str | os.PathLike | None = None,
+               checkpoint_root: str | os.PathLike = REPO / "checkpoints", demo_root: str | os.PathLike = REPO / "demos",
                progress: bool = True) -> TrainResult:
     """Train (or resume) fold ``fold``'s TransporterNet on its ``n_demos`` demos (default
     profile.eval.n_demos); SIGINT/SIGTERM stop it with the resume state saved (``completed`` False).
@@ -250,7 +250,7 @@ def train_fold(fold: str, profile: Profile, seed: int = 0, steps: int | None = N
     fold = check_task(fold)
     n_demos = profile.eval.n_demos if n_demos is None else int(n_demos)
     torch.set_num_threads(max(1, profile.transporter.threads))
-    demos = load_demos(fold, profile.name, n_demos, **({} if demo_root is None else {"root": Path(demo_root)}))
+    demos = load_demos(fold, profile.name, n_demos, root=Path(demo_root))
     if len(demos) < n_demos:
         raise TransporterTrainError(f"load_demos({fold!r}, {profile.name!r}, {n_demos}) returned {len(demos)} demos")
     run_dir = Path(run_root) / profile.name / fold / f"s{int(seed)}"

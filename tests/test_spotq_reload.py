@@ -31,32 +31,94 @@ def test_declined_on_hand_built_rates(best, current, want):
     assert declined(best, current) == want
 
 
-def test_watch_needs_full_windows_and_the_first_1000_actions():
+def _run(watch: DeclineWatch, p_of, n_actions: int = 20000, trial_len: int = 12, seed: int = 0,
+         judge=None) -> list[int]:
+    """Drive ``watch`` with a synthetic training run: every action a grasp that succeeds with
+    probability 0.7, a trial ending after each action with probability 1 / trial_len and
+    succeeding with probability ``p_of(action)``. Returns the actions at which the rule fired
+    (judged at trial ends, as the trainer does); ``judge`` replaces ``watch.check``."""
+    import numpy as np
+
+    rng, fired = np.random.default_rng(seed), []
+    for a in range(1, n_actions + 1):
+        watch.record("grasp", rng.random() < 0.7, a)
+        if rng.random() < 1 / trial_len:
+            watch.record("trial", rng.random() < p_of(a), a)
+            if (judge or watch.check)(a):
+                fired.append(a)
+                watch.after_reload(a)
+    return fired
+
+
+def _point_rule(watch: DeclineWatch):
+    """The rule on point rates, with ``best`` the highest point rate of any window."""
+    best: dict[str, float] = {}
+
+    def judge(actions: int) -> list[str]:
+        now = {k: s / n for k, (s, n) in watch.current().items()}
+        for k, v in now.items():
+            best[k] = max(best.get(k, -1.0), v)
+        return declined(best, now) if actions >= rl.RELOAD_AFTER_ACTIONS else []
+    return judge
+
+
+@pytest.mark.parametrize("p, trial_len", [(0.3, 8), (0.5, 12), (0.5, 20), (0.8, 15)])
+def test_a_stationary_success_rate_rarely_fires_the_rule(p, trial_len):
+    """20k actions at a constant rate, 5 seeds: the bounds fire in at most a few runs (a lucky
+    streak can set a high best: seed 0 at 0.5 / 20 once reached 18 of 19 and fired 11 times),
+    while the same runs judged on point rates fire on noise 18-36 times each."""
+    seeds = range(5)
+    fired = sorted(len(_run(DeclineWatch(), lambda a: p, trial_len=trial_len, seed=s)) for s in seeds)
+    point = [len(_run(w, lambda a: p, trial_len=trial_len, seed=s, judge=_point_rule(w)))
+             for s in seeds for w in [DeclineWatch()]]
+    assert fired[2] <= 1 and min(point) >= 15 and 5 * sum(fired) <= sum(point), (fired, point)
+
+
+@pytest.mark.parametrize("before, after", [(0.9, 0.3), (0.75, 0.25), (0.7, 0.2)])
+def test_a_collapse_fires_the_rule_within_1000_actions(before, after):
+    for seed in range(3):
+        fired = _run(DeclineWatch(), lambda a: before if a <= 8000 else after, n_actions=12000, seed=seed)
+        assert fired and 8000 < fired[0] <= 9000, (seed, fired[:3])
+
+
+def test_watch_needs_a_full_window_enough_events_and_the_first_1000_actions():
     w = DeclineWatch()
-    for _ in range(rl.PRIMITIVE_WINDOW - 1):
-        w.record("grasp", True)
-    assert w.current() == {} and w.best == {}          # window not full: no rate yet
-    w.record("grasp", True)
-    assert w.best == {"grasp": 1.0}
-    for _ in range(rl.PRIMITIVE_WINDOW):
-        w.record("grasp", False)                        # collapse to 0
+    for a in range(1, rl.WINDOW_ACTIONS):
+        w.record("grasp", True, a)
+    assert w.current() == {} and w.best == {}          # the window does not span 500 actions yet
+    w.record("grasp", True, rl.WINDOW_ACTIONS)
+    assert w.current() == {"grasp": (rl.WINDOW_ACTIONS, rl.WINDOW_ACTIONS)}
+    assert 0.99 < w.best["grasp"] < 1.0                # the Wilson lower bound of 500 / 500
+    for a in range(rl.WINDOW_ACTIONS + 1, 2 * rl.WINDOW_ACTIONS + 1):
+        w.record("grasp", False, a)                    # collapse to 0: old events leave the window
+    assert w.current() == {"grasp": (0, rl.WINDOW_ACTIONS)}
     assert w.check(rl.RELOAD_AFTER_ACTIONS - 1) == []   # too early
     assert w.check(rl.RELOAD_AFTER_ACTIONS) == ["grasp"]
-    w.after_reload()
-    assert w.check(5000) == [] and w.best == {"grasp": 1.0}   # judged again only on new actions
+    w.after_reload(rl.RELOAD_AFTER_ACTIONS)
+    assert w.check(5000) == [] and w.best["grasp"] > 0.99   # judged again only on new actions
+    for k in range(rl.MIN_EVENTS - 1):                  # a full window with too few trials
+        w.record("trial", False, rl.RELOAD_AFTER_ACTIONS + 1 + k)
+    for k in range(rl.MIN_EVENTS):
+        w.record("grasp", True, rl.RELOAD_AFTER_ACTIONS + rl.WINDOW_ACTIONS - rl.MIN_EVENTS + 1 + k)
+    assert "trial" not in w.current() and w.current()["grasp"] == (rl.MIN_EVENTS, rl.MIN_EVENTS)
+    with pytest.raises(ValueError, match="unknown rate"):
+        w.record("push", True, 1)
 
 
 def test_watch_flags_a_new_best_trial_rate_and_round_trips():
     w = DeclineWatch()
-    for s in [True] * rl.TRIAL_WINDOW:
-        w.record("trial", s)
-    assert w.new_best_trial and w.best["trial"] == 1.0
+    for a in range(1, rl.WINDOW_ACTIONS + 1):
+        w.record("trial", a % 2 == 0, a)
+    assert w.new_best_trial and w.best["trial"] < 0.5 < w.point_rates()["trial"] + 0.01
     w.new_best_trial = False
-    w.record("trial", False)                            # 0.95 < 1.0: no new best
+    w.record("trial", False, rl.WINDOW_ACTIONS + 1)    # a lower rate: no new best
     assert not w.new_best_trial
     w2 = DeclineWatch()
     w2.load_state_dict(json.loads(json.dumps(w.state_dict())))
-    assert w2.current() == w.current() and w2.best == w.best
+    assert w2.current() == w.current() and w2.best == w.best and w2.since == w.since
+    old = DeclineWatch()                                 # a state of the earlier 20-trial rule
+    old.load_state_dict({"windows": {"trial": [True] * 20}, "best": {"trial": 1.0}})
+    assert old.best == {} and old.current() == {}
 
 
 # ---------------------------------------------------------------- the validation schedule
@@ -106,14 +168,15 @@ def _faking_factory(good_actions: int):
 
 
 def _collapsing_trainer(tmp_path, monkeypatch, **spotq):
-    """A 30-action smoke trainer whose grasp rate collapses after 4 actions, with windows of 1
-    trial and 2 grasps / places and no 1000-action wait, so the reload rule can fire in a test."""
+    """A 30-action smoke trainer whose grasp rate collapses after 4 actions, with 4-action windows
+    judged on point rates and no 1000-action wait, so the reload rule can fire in a test."""
     pytest.importorskip("pybullet")
     from ssr.methods.spotq.trainer import SpotQTrainer
 
     monkeypatch.setattr(rl, "RELOAD_AFTER_ACTIONS", 0)
-    monkeypatch.setattr(rl, "TRIAL_WINDOW", 1)
-    monkeypatch.setattr(rl, "PRIMITIVE_WINDOW", 2)
+    monkeypatch.setattr(rl, "WINDOW_ACTIONS", 4)
+    monkeypatch.setattr(rl, "MIN_EVENTS", 1)
+    monkeypatch.setattr(rl, "wilson", lambda k, n: (k / n, k / n))   # point rates: tiny windows
     torch.set_num_threads(1)
     prof = load_profile("smoke", {"spotq": {"checkpoint_every_s": 0.0, "train_actions": 30, **spotq}})
     return SpotQTrainer("stack", prof, run_dir=tmp_path / "run", checkpoint_dir=tmp_path / "ck",
@@ -135,8 +198,8 @@ def test_a_forced_decline_reloads_the_best_snapshot_and_records_it(tmp_path, mon
     meta = trainer.run()
     assert meta["reloads"], "the collapse of the grasp rate must trigger a reload"
     event = meta["reloads"][0]
-    assert "grasp" in event["declined"] and event["best"]["grasp"] == 1.0
-    assert event["current"]["grasp"] < (1.0 - 0.1) * 0.6
+    assert "grasp" in event["declined"] and event["best_low"]["grasp"] == 1.0
+    assert event["current_high"]["grasp"] < (1.0 - 0.1) * 0.6
     target = trainer.reload_target["state_dict"]
     assert all(torch.equal(snapshots[-1][k], target[k]) for k in target)     # the weights went back
     rows = (tmp_path / "run" / "learning_curve.csv").read_text().splitlines()

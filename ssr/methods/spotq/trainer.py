@@ -36,8 +36,9 @@ curve (``val_success``, ``val_ci_low``, ``val_ci_high``) and the sidecar. The ch
 to ``checkpoints/<profile>/spotq-<task>-s<seed>.pt`` with its sidecar.
 
 Reload rule (``spotq.reload_on_decline``, on by default; ``ssr.methods.spotq.reload``): as the original,
-when a running success rate falls sharply below its best, the weights and optimiser state go
-back to the snapshot that set the best running trial success. Checked at the end of each
+when a running success rate (over the last 500 actions) falls sharply below its best, the weights
+and optimiser state go back to the snapshot that set the best running trial success; the decline
+is judged on Wilson bounds so that noise alone rarely fires it. Checked at the end of each
 training trial; every reload is listed in the sidecar (``reloads``) and drawn on the curve.
 """
 from __future__ import annotations
@@ -57,6 +58,7 @@ import torch
 
 from ssr.core.checkpoints import REPO, git_commit, read_sidecar, save_checkpoint
 from ssr.core.config import TASKS, Profile, check_task
+from ssr.core.stats import wilson
 from ssr.core.types import Action, Observation
 from ssr.methods.spotq.loss import spotq_loss
 from ssr.methods.spotq.masks import action_mask
@@ -118,16 +120,6 @@ def validation_due(actions: int, cfg) -> bool:
         return True
     half = every // 2
     return half > 0 and actions % half == 0 and actions >= cfg.eval_dense_from * cfg.train_actions
-
-
-def wilson(successes: int, n: int) -> tuple[float, float]:
-    """95% Wilson interval of a validation success rate (scipy.stats.binomtest)."""
-    from scipy.stats import binomtest
-
-    if n <= 0:
-        return (0.0, 1.0)
-    ci = binomtest(int(successes), int(n)).proportion_ci(0.95, method="wilson")
-    return float(ci.low), float(ci.high)
 
 
 def val_seeds(task: str, profile: Profile) -> list[int]:
@@ -403,13 +395,13 @@ class SpotQTrainer(TrainingRun):
             t.grasp_ok += success
             self.c.grasps += 1
             self.c.grasp_successes += success
-            self.watch.record("grasp", success)
+            self.watch.record("grasp", success, self.c.actions)
         else:
             t.places += 1
             t.place_ok += success
             self.c.places += 1
             self.c.place_successes += success
-            self.watch.record("place", success)
+            self.watch.record("place", success, self.c.actions)
 
     def _close_trial(self, partial: bool, success: bool = False, end_reason: str | None = None) -> None:
         """Give the trial's actions their SPOT trial rewards and, unless partial, log the trial."""
@@ -422,7 +414,7 @@ class SpotQTrainer(TrainingRun):
         else:
             self.c.trials += 1
             self.c.successes += success
-            self.watch.record("trial", success)
+            self.watch.record("trial", success, self.c.actions)
             self.curve.append({
                 "trial": t.index, "seed": t.seed, "actions": self.c.actions, "trial_actions": len(t.rewards),
                 "success": int(success), "end_reason": end_reason or "", "max_progress": t.max_progress,
@@ -444,23 +436,25 @@ class SpotQTrainer(TrainingRun):
         reasons = self.watch.check(self.c.actions)
         if not reasons:
             return
-        current, target = self.watch.current(), self.reload_target
+        counts, upper, target = self.watch.current(), self.watch.upper_bounds(), self.reload_target
         self.net.load_state_dict(target["state_dict"])
         self.opt.load_state_dict(copy.deepcopy(target["optim"]))
-        self.watch.after_reload()
+        self.watch.after_reload(self.c.actions)
         event = {"actions": self.c.actions, "train_steps": self.c.train_steps, "declined": reasons,
-                 "best": {k: round(v, 4) for k, v in self.watch.best.items()},
-                 "current": {k: round(v, 4) for k, v in current.items()}, "to_actions": target["actions"]}
+                 "best_low": {k: round(v, 4) for k, v in self.watch.best.items()},
+                 "current_high": {k: round(v, 4) for k, v in upper.items()},
+                 "current": {k: list(c) for k, c in counts.items()}, "to_actions": target["actions"]}
         self.reloads.append(event)
         if self.curve:
             self.curve[-1]["reload_to"] = target["actions"]
 
     def _postfix(self) -> dict:
-        def rate(d):
-            return f"{sum(d) / len(d):.2f}" if d else "-"
-        w = self.watch.windows
-        return {"eps": f"{epsilon(self.c.actions, self.cfg.explore_decay):.3f}", "trial_sr": rate(w["trial"]),
-                "grasp": rate(w["grasp"]), "place": rate(w["place"]), "reloads": len(self.reloads)}
+        rates = self.watch.point_rates()
+
+        def rate(kind):
+            return f"{rates[kind]:.2f}" if kind in rates else "-"
+        return {"eps": f"{epsilon(self.c.actions, self.cfg.explore_decay):.3f}", "trial_sr": rate("trial"),
+                "grasp": rate("grasp"), "place": rate("place"), "reloads": len(self.reloads)}
 
     # ------------------------------------------------------------------ validation and shipping
     def validate(self, state_dict: dict | None = None) -> dict:
@@ -583,9 +577,8 @@ class SpotQTrainer(TrainingRun):
         if reload is not None:
             self.watch.load_state_dict(reload["watch"])
             self.reload_target, self.reloads = reload["target"], list(reload["events"])
-        else:   # a resume file from before the reload rule: running trial rate from the curve
-            for row in self.curve[-self.watch.windows["trial"].maxlen:]:
-                self.watch.windows["trial"].append(bool(row["success"]))
+        else:   # a resume file from before the reload rule: a fresh window from here
+            self.watch.after_reload(self.c.actions)
         self._close_trial(partial=True)  # the physics of the trial in flight is gone
         return True
 

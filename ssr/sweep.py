@@ -38,6 +38,7 @@ from ssr.harness.sweeper import (  # noqa: F401 (re-exported)
     default_choice,
     group_values,
     hydra_app,
+    searchpath_of,
     typed,
     writable_dir,
 )
@@ -50,6 +51,7 @@ SEED_RANGES = ("seed_base", "val_seed_base", "demo_seed_base")
 class MethodCfg:
     name: str = MISSING
     options: dict[str, Any] = field(default_factory=dict)
+    _target_: Optional[str] = None   # a method from outside the project: its builder (ssr.methods.lookup)
 
 
 @dataclass
@@ -70,6 +72,20 @@ class SweepCfg:
 
 
 ConfigStore.instance().store(name="sweep_schema", node=SweepCfg)
+
+
+def _store_entry_point_methods() -> None:
+    """``method=<name>`` for every installed package's ``ssr.methods`` entry point that has no yaml
+    here: its options are the dataclass's defaults, typed when a job is resolved."""
+    from ssr.methods.lookup import entry_point_methods
+
+    have = set(choices("method"))
+    for name in entry_point_methods():
+        if name not in have and name != "all":
+            ConfigStore.instance().store(group="method", name=name, node={"name": name, "options": {}})
+
+
+_store_entry_point_methods()
 
 
 # ------------------------------------------------------------------------------------ checks
@@ -103,21 +119,20 @@ def resolve(cfg: DictConfig) -> Job:
     """Check one job's composed config and return it typed; BadInput names what is wrong."""
     from ssr.harness import hooks
     from ssr.harness.trial import MAX_TRIALS
-    from ssr.methods import METHODS, method_options
-    from ssr.methods.options import OptionsError
+    from ssr.methods import method_spec
+    from ssr.methods.lookup import MethodError
+    from ssr.methods.options import OptionsError, typed_options
 
     schema: SweepCfg = typed(cfg, SweepCfg, "python -m ssr.sweep")
     method, fold = schema.method.name, schema.fold
     if method == "all" or fold == "all":
         raise BadInput("method=all / fold=all reached a job: "
                        "run it through `python -m ssr.sweep` (its sweeper expands all)")
-    if method not in METHODS:
-        raise BadInput(f"unknown method {method!r}; valid: {', '.join(METHODS)}, all")
     if fold not in TASKS:
         raise BadInput(f"unknown fold {fold!r}; valid: {', '.join(TASKS)}, all")
     try:
-        options = method_options(method, schema.method.options)
-    except OptionsError as e:
+        options = typed_options(method, method_spec(method, schema.method._target_).options, schema.method.options)
+    except (MethodError, OptionsError) as e:
         raise BadInput(str(e)) from None
     check_profile(schema.profile)
     _check_seed_ranges(schema.profile)
@@ -150,15 +165,17 @@ def resolve(cfg: DictConfig) -> Job:
                        f"{legacy.parent}/s0/ (seed 0) or use a new out=")
     return Job(method, options, fold, int(schema.policy_seed), schema.profile, schema.env,
                range(schema.first_trial, schema.first_trial + n), out, schema.overwrite, int(schema.threads),
-               bool(schema.progress_bar), schema.video, schema.view)
+               bool(schema.progress_bar), schema.video, schema.view, schema.method._target_)
 
 
 def _check_option_keys(overrides: Sequence[str]) -> None:
     """``method.options.K=V`` for a K that a method it reaches lacks: one line naming the valid keys
-    (Hydra's composition error would not name them). Values are typed by :func:`resolve`."""
+    (Hydra's composition error would not name them). Values are typed by :func:`resolve`. Methods
+    whose yaml names a ``_target_`` are checked by :func:`resolve`, once composed."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     from ssr.methods import check_option_keys
+    from ssr.methods.lookup import MethodError
     from ssr.methods.options import OptionsError
 
     parsed = OverridesParser.create().parse_overrides(list(overrides))
@@ -167,11 +184,40 @@ def _check_option_keys(overrides: Sequence[str]) -> None:
     if not keys:
         return
     picks = [o for o in parsed if o.key_or_group == "method" and o.package is None and not o.is_delete()]
-    for method in group_values(picks[-1], APP.expands) if picks else [default_choice(APP.config_name, "method")]:
+    searchpath = searchpath_of(parsed)
+    for method in _named(picks[-1]) if picks else [default_choice(APP.config_name, "method")]:
         try:
-            check_option_keys(method, keys)
+            check_option_keys(method, keys, _yaml_target(method, searchpath))
+        except MethodError as e:
+            if _yaml_target(method, searchpath):
+                raise BadInput(str(e)) from None
+            # else a method only Hydra can find (pkg:// folders) or a typo: resolve() and the group check say
         except OptionsError as e:
             raise BadInput(str(e)) from None
+
+
+def _yaml_target(method: str, searchpath: Sequence[str]) -> str | None:
+    """The ``_target_`` of ``method/<method>.yaml`` in the first ``file://`` folder of
+    ``searchpath`` that has one."""
+    from omegaconf import OmegaConf
+
+    for entry in searchpath:
+        if entry.startswith("file://"):
+            path = Path(entry.removeprefix("file://")) / "method" / f"{method}.yaml"
+            if path.is_file():
+                target = OmegaConf.load(path).get("_target_")
+                return str(target) if target else None
+    return None
+
+
+def _named(o) -> list[str]:
+    """The method names an override gives (``all`` expanded to the project's; not validated)."""
+    from hydra.core.override_parser.types import Glob
+
+    if isinstance(o.value(), Glob):
+        return o.value().filter(choices("method"))
+    names = [str(v) for v in o.sweep_string_iterator()] if o.is_discrete_sweep() else [str(o.value())]
+    return [m for n in names for m in (choices("method") if n == "all" else [n])]
 
 
 # --------------------------------------------------------------------------------------- a job

@@ -13,7 +13,7 @@ from ssr.methods.protocol import Policy
 
 CONF_METHODS = sorted(p.stem for p in (CONF_DIR / "method").glob("*.yaml") if p.stem != "all")
 # a wrong value for each field type (the keys are the hints get_type_hints gives: schema fields keep Optional)
-BAD_VALUE = {bool: "maybe", float: "abc", str: "nope", Optional[str]: "[1,2]"}  # noqa: UP045
+BAD_VALUE = {bool: "maybe", float: "abc", str: "nope", Optional[str]: "[1,2]", Optional[list[str]]: "abc"}  # noqa: UP045
 
 
 def test_every_method_yaml_lists_its_options_dataclass():

@@ -7,3 +7,4 @@ options:
   cache_dir: null              # optional on-disk cache of demo ASEs
   masks: true                  # the test task's SPOT-Q masks on live and demo maps (original code); false = ablation
   tie_break: first             # exact score ties: "first" pair (original argmin order) or "l2cd"
+  embedders: null              # SPOT-Q checkpoint files to embed with, in pair order (default: the other tasks')

@@ -11,4 +11,5 @@
 # 360 deg. TransporterNet's grasp angles cover 180 deg (a parallel-jaw grasp at yaw phi equals phi + 180)
 # and its relative place rotations cover 360 deg.
 name: transporter
-options: {}
+options:
+  checkpoint: null   # a TransporterNet checkpoint file of the fold to evaluate instead (its sidecar beside it)

@@ -80,8 +80,24 @@ def read_sidecar(path: str | os.PathLike) -> dict:
         raise CheckpointError(f"checkpoint sidecar {side} is not valid JSON ({e})") from e
 
 
-def load_checkpoint(path: str | os.PathLike, make_cmd: str | None = None, verify: bool = True) -> tuple[dict, dict]:
-    """Load ``(payload, sidecar)``; refuse a missing file or one whose sha256 differs from the sidecar.
+def check_identity(path: str | os.PathLike, meta: dict, expect: dict | None, make_cmd: str | None = None) -> None:
+    """CheckpointError when the sidecar ``meta`` says the checkpoint is something other than
+    ``expect`` ({"kind", "task", "fold", "seed", "profile"...: value}): a file copied over another
+    one brings its own matching sidecar, so the sha256 alone cannot tell. A key the sidecar lacks
+    (older sidecars have no seed) is not checked."""
+    wrong = {k: v for k, v in (expect or {}).items() if meta.get(k) is not None and str(meta[k]) != str(v)}
+    if wrong:
+        says = ", ".join(f"{k}={meta[k]}" for k in wrong)
+        asked = ", ".join(f"{k}={v}" for k, v in wrong.items())
+        hint = f" Re-create it with: {make_cmd}" if make_cmd else " Restore it from git or re-train it."
+        raise CheckpointError(f"checkpoint {path} is {says} by its sidecar, but {asked} was asked for "
+                              f"(a file copied or renamed?).{hint}")
+
+
+def load_checkpoint(path: str | os.PathLike, make_cmd: str | None = None, verify: bool = True,
+                    expect: dict | None = None) -> tuple[dict, dict]:
+    """Load ``(payload, sidecar)``; refuse a missing file, one whose sha256 differs from the sidecar,
+    and one whose sidecar says it is other than ``expect`` (:func:`check_identity`).
 
     make_cmd: the command that creates this checkpoint, quoted in the error when it is missing."""
     path = Path(path)
@@ -89,6 +105,7 @@ def load_checkpoint(path: str | os.PathLike, make_cmd: str | None = None, verify
         hint = f" Create it with: {make_cmd}" if make_cmd else ""
         raise CheckpointError(f"checkpoint {path} not found.{hint}")
     meta = read_sidecar(path)
+    check_identity(path, meta, expect, make_cmd)
     if verify:
         actual = sha256_file(path)
         if meta.get("sha256") != actual:

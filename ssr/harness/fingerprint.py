@@ -6,7 +6,11 @@ The *inputs* of a trial are a JSON-able dict:
 - ``policy_seed``: the training seed of every learned checkpoint the method uses;
 - ``profile`` and ``env``: the resolved dataclasses (``dataclasses.asdict``);
 - ``fold``, ``trial`` and ``trial_seed`` (the seeded initial scene);
-- ``checkpoints`` and ``demos``: {name: sha256} of the files the policy loaded.
+- ``checkpoints`` and ``demos``: {name: sha256} of the files the policy loaded;
+- ``method.target``: the builder a method from outside the project names (its yaml's
+  ``_target_``), only when set;
+- ``files``: {``options.<key>``: sha256} of every option value that names an existing file, only
+  when there is one (``ssr.harness.jobs.option_files``).
 
 Left out, because they cannot change what happens in a trial: :data:`NOT_DECIDING` (how many
 trials a profile runs by default, checkpoint-save intervals, training thread counts, and SSR's
@@ -26,6 +30,10 @@ import json
 from typing import Any, Mapping
 
 FORMAT = 1
+# Built-in options that name checkpoint files to evaluate from a path (spot_q's checkpoint, SSR's
+# embedders): left out while unset, so the trials made before the options existed keep their
+# fingerprints; when set, the path is in the options and the file's sha256 in ``files``.
+PATH_OPTIONS = ("checkpoint", "embedders")
 NOT_DECIDING = ("profile.eval.trials", "profile.spotq.checkpoint_every_s", "profile.spotq.threads",
                 "profile.transporter.checkpoint_every_s", "profile.transporter.threads",
                 "method.options.cache_dir")
@@ -43,14 +51,18 @@ def _drop(tree: dict, dotted: str) -> None:
 
 def trial_inputs(*, method: str, options: Mapping[str, Any], policy_seed: int, profile: Mapping[str, Any],
                  env: Mapping[str, Any], fold: str, trial: int, trial_seed: int,
-                 checkpoints: Mapping[str, str], demos: Mapping[str, str]) -> dict:
+                 checkpoints: Mapping[str, str], demos: Mapping[str, str], target: str | None = None,
+                 files: Mapping[str, str] | None = None) -> dict:
     """The fingerprint inputs of one trial (module docstring), with :data:`NOT_DECIDING` removed."""
     from ssr.records import to_jsonable
 
-    tree = to_jsonable({"format": FORMAT, "method": {"name": method, "options": dict(options)},
+    options = {k: v for k, v in options.items() if not (k in PATH_OPTIONS and v is None)}
+    spec = {"name": method, "options": options, **({"target": target} if target else {})}
+    tree = to_jsonable({"format": FORMAT, "method": spec,
                         "policy_seed": int(policy_seed), "profile": dict(profile), "env": dict(env),
                         "fold": fold, "trial": int(trial), "trial_seed": int(trial_seed),
-                        "checkpoints": dict(checkpoints), "demos": dict(demos)})
+                        "checkpoints": dict(checkpoints), "demos": dict(demos),
+                        **({"files": dict(files)} if files else {})})
     for dotted in NOT_DECIDING:
         _drop(tree, dotted)
     return tree

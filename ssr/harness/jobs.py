@@ -52,6 +52,7 @@ class Job:
     progress_bar: bool
     video: str | None
     view: str | None
+    target: str | None = None   # the method yaml's _target_ (a method from outside the project)
 
     @property
     def label(self) -> str:
@@ -90,6 +91,21 @@ def _say(text: str) -> None:
 # --------------------------------------------------------------------------------- the steps
 
 
+def option_files(options: MethodOptions) -> dict[str, str]:
+    """{``options.<key>`` or ``options.<key>[i]``: sha256} of every option value that names an
+    existing file (a str, or a list of str): what a method loads from a path decides its trials."""
+    from ssr.core.checkpoints import sha256_file
+
+    out = {}
+    for key, value in asdict(options).items():
+        items = [(f"options.{key}", value)] if not isinstance(value, (list, tuple)) else \
+            [(f"options.{key}[{i}]", v) for i, v in enumerate(value)]
+        for name, v in items:
+            if isinstance(v, str) and v and Path(v).is_file():
+                out[name] = sha256_file(v)
+    return out
+
+
 def plan(job: Job, policy: Policy) -> list[TrialPlan]:
     """Every trial of ``job.trials`` with its path, identity, fingerprint and record state."""
     from ssr.harness.fingerprint import fingerprint, trial_inputs
@@ -98,7 +114,8 @@ def plan(job: Job, policy: Policy) -> list[TrialPlan]:
 
     common = dict(method=job.method, options=asdict(job.options), policy_seed=job.policy_seed,
                   profile=asdict(job.profile), env=asdict(job.env), fold=job.fold,
-                  checkpoints=dict(policy.checkpoint_hashes), demos=dict(policy.demo_hashes))
+                  checkpoints=dict(policy.checkpoint_hashes), demos=dict(policy.demo_hashes),
+                  target=job.target, files=option_files(job.options))
     trials = []
     for t in job.trials:
         inputs = trial_inputs(**common, trial=t, trial_seed=trial_seed(job.profile, job.fold, t))
@@ -156,7 +173,8 @@ def execute(job: Job, policy: Policy, trials: list[TrialPlan], done: dict[int, d
     stats = {"ran": 0, "busy": 0, "damaged": 0, "redone": 0}
     if not pending:
         _say(f"{job.label}: all {len(trials)} trials complete in {job.out}, nothing to do")
-    resolved = {"method": {"name": job.method, "options": asdict(job.options)}, "policy_seed": job.policy_seed,
+    method = {"name": job.method, "options": asdict(job.options), **({"_target_": job.target} if job.target else {})}
+    resolved = {"method": method, "policy_seed": job.policy_seed,
                 "profile": asdict(job.profile), "env": asdict(job.env), "fold": job.fold}
     wins = sum(bool(s["success"]) for s in done.values())
     bar = tqdm(pending, desc=job.label, unit="trial", disable=not job.progress_bar, position=bar_position(),
@@ -179,6 +197,10 @@ def execute(job: Job, policy: Policy, trials: list[TrialPlan], done: dict[int, d
                 stats["damaged"] += 1
                 _say(f"{job.label}: {tp.rel} was damaged ({state.detail}); moved to {dest.relative_to(job.out)}, "
                      "redoing it")
+            if state.kind == "changed" and job.overwrite != "changed":
+                # another sweep with other inputs wrote it after this job planned (issue 23, K3)
+                raise JobFailed(f"{tp.rel} in {job.out} was just written by another sweep with other inputs; "
+                                "give each set of inputs its own out= (or redo it with overwrite=changed)")
             stats["redone"] += state.kind == "changed"
             tmp = tp.path.with_name(tp.path.name + ".tmp")
             if tmp.is_symlink():
@@ -231,7 +253,7 @@ def _run(job: Job) -> dict:
 
     torch.set_num_threads(job_threads(job.threads))
     policy = build_method(job.method, job.fold, job.profile, job.env, policy_seed=job.policy_seed,
-                          **asdict(job.options))
+                          target=job.target, **asdict(job.options))
     trials = plan(job, policy)
     done = reconcile(job, trials)
     return execute(job, policy, trials, done)

@@ -152,17 +152,54 @@ def fail(message: str, code: int = 2) -> None:
 # ------------------------------------------------------------------------ config groups
 
 
-def choices(group: str) -> list[str]:
-    """The options of a config group, ``all`` left out: fold and task in task order, method in
-    registry order, else sorted."""
-    names = sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml") if p.stem != "all")
+def choices(group: str, searchpath: Sequence[str] = ()) -> list[str]:
+    """The options of a config group, ``all`` left out: this project's ``conf/<group>/*.yaml``,
+    the configs stored in Hydra's ConfigStore (a package's ``ssr.methods`` entry points) and, with
+    ``searchpath`` (the ``hydra.searchpath`` list, e.g. ``["file:///home/me/conf"]``), the yaml
+    files of those folders. Fold and task in task order, method in registry order then sorted,
+    else sorted."""
+    names = {p.stem for p in (CONF_DIR / group).glob("*.yaml")} | _stored(group)
+    if searchpath:
+        names |= set(_searchpath_options(group, searchpath))
+    names = sorted(names - {"all"})
     if group in ("fold", "task"):
         return [t for t in TASKS if t in names]
     if group == "method":
         from ssr.methods import METHODS
 
-        return [m for m in METHODS if m in names]
+        return [m for m in METHODS if m in names] + [m for m in names if m not in METHODS]
     return names
+
+
+def _stored(group: str) -> set[str]:
+    from hydra.core.config_store import ConfigStore
+
+    try:
+        return {n.removesuffix(".yaml") for n in ConfigStore.instance().list(group)}
+    except (OSError, KeyError, ValueError):   # ConfigStore raises IOError for a group it lacks
+        return set()
+
+
+def _searchpath_options(group: str, searchpath: Sequence[str]) -> list[str]:
+    """Hydra's own listing of ``group`` with ``hydra.searchpath=[...]`` applied."""
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    override = [f"hydra.searchpath=[{','.join(map(str, searchpath))}]"]
+    if GlobalHydra.instance().is_initialized():
+        return GlobalHydra.instance().config_loader().get_group_options(group, overrides=override)
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return GlobalHydra.instance().config_loader().get_group_options(group, overrides=override)
+
+
+def searchpath_of(overrides: Sequence[Override]) -> list[str]:
+    """The ``hydra.searchpath=[...]`` list of parsed command-line overrides (last one wins)."""
+    found: list[str] = []
+    for o in overrides:
+        if o.key_or_group == "hydra.searchpath" and not o.is_delete():
+            value = o.value()
+            found = [str(v) for v in value] if isinstance(value, list) else [str(value)]
+    return found
 
 
 def default_choice(config_name: str, group: str) -> str | None:
@@ -182,11 +219,12 @@ if not OmegaConf.has_resolver("ssr_choices"):  # for the --help templates in con
     OmegaConf.register_new_resolver("ssr_choices", lambda g: ",".join(choices(g) + (["all"] if _takes_all(g) else [])))
 
 
-def group_values(o: Override, expands: Sequence[str] = ("method", "fold")) -> list[str]:
+def group_values(o: Override, expands: Sequence[str] = ("method", "fold"),
+                 searchpath: Sequence[str] = ()) -> list[str]:
     """The option names an override of a config group asks for (``all`` expanded where the group
-    is one of ``expands``)."""
+    is one of ``expands``); ``searchpath``: see :func:`choices`."""
     group = o.key_or_group
-    valid = choices(group)
+    valid = choices(group, searchpath)
     takes_all = group in expands
     if o.is_sweep_override():
         if isinstance(o.value(), Glob):
@@ -245,9 +283,10 @@ def check_command_line(argv: Sequence[str], app: App) -> None:
         overrides = OverridesParser.create().parse_overrides(args.overrides)
     except HydraException:
         return  # Hydra reports syntax errors itself
+    searchpath = searchpath_of(overrides)
     for o in overrides:
         if _is_choice(o, app.groups):
-            group_values(o, app.expands)
+            group_values(o, app.expands, searchpath)
     if app.check_overrides is not None:
         try:
             app.check_overrides(list(args.overrides))
@@ -311,16 +350,18 @@ def writable_dir(path: Path, key: str, what: str) -> None:
 # ------------------------------------------------------------------------ the sweep of jobs
 
 
-def job_list(arguments: Sequence[str], app: App, max_batch_size: int | None = None) -> list[list[list[str]]]:
+def job_list(arguments: Sequence[str], app: App, max_batch_size: int | None = None,
+             searchpath: Sequence[str] = ()) -> list[list[list[str]]]:
     """Batches of jobs (each job a list of overrides) for a command line's overrides: ``all``
-    expanded, Hydra's cartesian product, repeated jobs dropped."""
+    expanded (over ``searchpath`` too, see :func:`choices`), Hydra's cartesian product, repeated
+    jobs dropped."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 
     parser = OverridesParser.create()
     expanded = []
     for o in parser.parse_overrides(list(arguments)):
         if _is_choice(o, app.groups) and o.key_or_group in app.expands:
-            expanded.append(f"{o.get_key_element()}={','.join(group_values(o, app.expands))}")
+            expanded.append(f"{o.get_key_element()}={','.join(group_values(o, app.expands, searchpath))}")
         else:
             expanded.append(o.input_line)
     batches = BasicSweeper.split_arguments(parser.parse_overrides(expanded), max_batch_size)
@@ -382,7 +423,8 @@ def sweep(sweeper: Any, arguments: List[str]) -> Any:
     """``SSRSweeper.sweep`` (hydra_plugins/ssr_sweeper): ``sweeper`` is a configured BasicSweeper
     with ``app`` set (its ``hydra.sweeper.app``)."""
     app = load_app(sweeper.app)
-    batches = job_list(sweeper._parse_config() + list(arguments), app, sweeper.max_batch_size)
+    searchpath = [str(p) for p in (OmegaConf.select(sweeper.config, "hydra.searchpath") or [])]
+    batches = job_list(sweeper._parse_config() + list(arguments), app, sweeper.max_batch_size, searchpath)
     checked = _check_jobs(sweeper, app, [j for b in batches for j in b])
     sweep_dir = Path(sweeper.config.hydra.sweep.dir)
     sweep_dir.mkdir(parents=True, exist_ok=True)

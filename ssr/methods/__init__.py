@@ -4,16 +4,17 @@
 ``reset(trial_info)``, ``act(obs) -> (Action, decision dict)``, the costs ``train_steps`` and
 ``annotated_actions`` that Table 4 reports, and the ``checkpoint_hashes`` and ``demo_hashes`` that
 enter each trial's fingerprint. A method's ``method.options`` are typed by its options dataclass
-(``ssr.methods.options``). A new method is one ``conf/method/<name>.yaml`` plus one builder and
-its options dataclass, registered here.
+(``ssr.methods.options``). A new method of the project is one ``conf/method/<name>.yaml`` plus one
+builder and its options dataclass, registered here; a method from outside the project names its
+builder in its own yaml (``_target_``) or in a package entry point (``ssr.methods.lookup``).
 """
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from ssr.core.config import ORIGINAL_TASK_ORDER, TASKS, EnvCfg, Profile, check_task
-from ssr.methods.options import MethodOptions, check_keys, typed_options
+from ssr.methods.options import CheckpointOptions, MethodOptions, check_keys, typed_options
 from ssr.methods.protocol import Policy
 from ssr.methods.see_spot_run.options import MatchOptions, SSRFinetunedOptions, SSROptions
 
@@ -23,10 +24,21 @@ def other_tasks(fold: str) -> list[str]:
     return [t for t in ORIGINAL_TASK_ORDER if t != check_task(fold)]
 
 
-def load_embedders(fold: str, profile: Profile, policy_seed: int = 0):
-    from ssr.methods.spotq.policy import load_spotq
+def load_embedders(fold: str, profile: Profile, policy_seed: int = 0, paths: Sequence[str] | None = None):
+    """SSR's embedding functions: the other three tasks' shipped SPOT-Q policies at ``policy_seed``,
+    or the checkpoint files ``paths`` (each sha256-checked, and none trained on ``fold`` itself:
+    the test task's own policy would break leave-one-out)."""
+    from ssr.core.checkpoints import CheckpointError
+    from ssr.methods.spotq.policy import load_spotq, load_spotq_file
 
-    return [load_spotq(t, profile.name, seed=policy_seed) for t in other_tasks(fold)]
+    if not paths:
+        return [load_spotq(t, profile.name, seed=policy_seed) for t in other_tasks(fold)]
+    embedders = [load_spotq_file(p, expect_world=profile.world, expect={"kind": "spotq"}) for p in paths]
+    own = [p for p, e in zip(paths, embedders) if e.name == fold]
+    if own:
+        raise CheckpointError(f"method.options.embedders: {own[0]} is a {fold} policy, the fold's own task; "
+                              "SSR embeds with policies of other tasks only (leave-one-out)")
+    return embedders
 
 
 def _place_dilation(task: str):
@@ -54,7 +66,9 @@ def _ssr(mode: str) -> Builder:
 
         demos = load_demos(fold, profile.name, profile.eval.n_demos)
         # train_steps 0: no training on the test task (the paper's convention)
-        return _ssr_policy(mode, fold, profile, load_embedders(fold, profile, policy_seed), demos, 0, asdict(options))
+        embedders = load_embedders(fold, profile, policy_seed, options.embedders)
+        match = {k: v for k, v in asdict(options).items() if k != "embedders"}
+        return _ssr_policy(mode, fold, profile, embedders, demos, 0, match)
     return build
 
 
@@ -75,16 +89,23 @@ def _ssr_ft(mode: str) -> Builder:
     return build
 
 
-def _spot_q(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int, options: MethodOptions) -> Policy:
-    from ssr.methods.spotq.policy import SpotQPolicy, load_spotq
+def _spot_q(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int, options: CheckpointOptions) -> Policy:
+    """The fold's own shipped policy, or ``options.checkpoint`` (which must be a policy of the fold's task)."""
+    from ssr.methods.spotq.policy import SpotQPolicy, load_spotq, load_spotq_file
 
-    return SpotQPolicy(load_spotq(fold, profile.name, seed=policy_seed), _place_dilation(fold))
+    if options.checkpoint:
+        embedder = load_spotq_file(options.checkpoint, expect_world=profile.world,
+                                   expect={"kind": "spotq", "task": fold})
+    else:
+        embedder = load_spotq(fold, profile.name, seed=policy_seed)
+    return SpotQPolicy(embedder, _place_dilation(fold))
 
 
-def _transporter(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int, options: MethodOptions) -> Policy:
+def _transporter(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int,
+                 options: CheckpointOptions) -> Policy:
     from ssr.methods.transporter.agent import build_transporter
 
-    return build_transporter(fold, profile, seed=policy_seed)
+    return build_transporter(fold, profile, seed=policy_seed, checkpoint=options.checkpoint or None)
 
 
 def _oracle(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int, options: MethodOptions) -> Policy:
@@ -121,39 +142,49 @@ METHODS: dict[str, MethodSpec] = {
     "ssr_l2cd": MethodSpec(_ssr("l2cd"), SSROptions),
     "ssr_ccd_ft": MethodSpec(_ssr_ft("ccd"), SSRFinetunedOptions),
     "ssr_l2cd_ft": MethodSpec(_ssr_ft("l2cd"), SSRFinetunedOptions),
-    "spot_q": MethodSpec(_spot_q),
-    "transporter": MethodSpec(_transporter),
+    "spot_q": MethodSpec(_spot_q, CheckpointOptions),
+    "transporter": MethodSpec(_transporter, CheckpointOptions),
     "oracle": MethodSpec(_oracle, learned=False),
     "random": MethodSpec(_random, learned=False),
 }
 UNLEARNED = frozenset(name for name, spec in METHODS.items() if not spec.learned)
 
 
-def check_method(name: str) -> str:
-    if name not in METHODS:
-        raise ValueError(f"unknown method {name!r}; valid: {', '.join(METHODS)}")
+def method_spec(name: str, target: str | None = None) -> MethodSpec:
+    """The MethodSpec of ``name``: the registry's, the one ``target`` names (a method yaml's
+    ``_target_``) or an installed package's entry point (``ssr.methods.lookup``); MethodError
+    (a ValueError, one line) when none is found."""
+    from ssr.methods.lookup import find_spec
+
+    return find_spec(name, target)
+
+
+def check_method(name: str, target: str | None = None) -> str:
+    method_spec(name, target)
     return name
 
 
-def check_option_keys(name: str, keys: Iterable[str]) -> None:
+def check_option_keys(name: str, keys: Iterable[str], target: str | None = None) -> None:
     """OptionsError (``ssr.methods.options``) for the first of ``keys`` that method ``name`` does not take."""
-    check_keys(name, METHODS[check_method(name)].options, keys)
+    check_keys(name, method_spec(name, target).options, keys)
 
 
-def method_options(name: str, values: Mapping[str, Any] | None = None) -> MethodOptions:
+def method_options(name: str, values: Mapping[str, Any] | None = None, target: str | None = None) -> MethodOptions:
     """``values`` (``method.options``) as method ``name``'s options dataclass, defaults filled in;
     OptionsError names a key it lacks or a value of the wrong type."""
-    return typed_options(name, METHODS[check_method(name)].options, values)
+    return typed_options(name, method_spec(name, target).options, values)
 
 
 def build_method(name: str, fold: str, profile: Profile, env_cfg: EnvCfg | None = None, policy_seed: int = 0,
-                 **options) -> Policy:
+                 target: str | None = None, **options) -> Policy:
     """Build a policy for ``fold`` (the held-out test task) with the method's ``options`` (checked by
     :func:`method_options`). ``policy_seed`` picks the training seed of every learned checkpoint the
-    method uses. Missing checkpoints/demos raise with the command that makes them."""
-    check_method(name)
+    method uses; ``target`` is the method yaml's ``_target_`` (None: registry or entry point).
+    Missing checkpoints/demos raise with the command that makes them."""
+    spec = method_spec(name, target)
     check_task(fold)
-    policy = METHODS[name].build(fold, profile, env_cfg or EnvCfg(), int(policy_seed), method_options(name, options))
+    typed = typed_options(name, spec.options, options)
+    policy = spec.build(fold, profile, env_cfg or EnvCfg(), int(policy_seed), typed)
     if not isinstance(policy, Policy):
         raise TypeError(f"method {name}'s builder returned {type(policy).__name__}, "
                         "which is not an ssr.methods.protocol.Policy "
@@ -162,4 +193,4 @@ def build_method(name: str, fold: str, profile: Profile, env_cfg: EnvCfg | None 
 
 
 __all__ = ["METHODS", "TASKS", "UNLEARNED", "MethodSpec", "Policy", "build_method", "check_method", "check_option_keys",
-           "load_embedders", "method_options", "other_tasks"]
+           "load_embedders", "method_options", "method_spec", "other_tasks"]

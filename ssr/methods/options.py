@@ -4,12 +4,13 @@
 holds the two together, so the options a trial's fingerprint records are what they were before
 they were typed). Values are checked as OmegaConf checks the profiles (``ssr.core.config``): a key
 the dataclass lacks, a value of the wrong type, or a value outside a field's :func:`choice`
-raises :class:`OptionsError`, one line naming the key and what is valid.
+raises :class:`OptionsError`, one line naming the key and what is valid; so does a value that the
+dataclass's own :meth:`MethodOptions.check` refuses.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Optional, Sequence
 
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
@@ -22,6 +23,17 @@ class OptionsError(ValueError):
 @dataclass
 class MethodOptions:
     """The base of every method's options; a method without options takes it as it is."""
+
+    def check(self) -> None:
+        """Raise ValueError (one line, naming the option) for values the method cannot use; called
+        with the typed values before any job starts. Override it for range checks."""
+
+
+@dataclass
+class CheckpointOptions(MethodOptions):
+    """A method that evaluates one checkpoint file given by path instead of the shipped one."""
+
+    checkpoint: Optional[str] = None   # default: the method's shipped checkpoint at policy_seed
 
 
 def choice(default: str, choices: Sequence[str]) -> Any:
@@ -52,4 +64,8 @@ def typed_options(method: str, schema: type, values: Mapping[str, Any] | None = 
         valid = f.metadata.get("choices")
         if valid and getattr(options, f.name) not in valid:
             raise OptionsError(f"method.options.{f.name}={getattr(options, f.name)!r}: valid: {', '.join(valid)}")
+    try:
+        options.check()
+    except ValueError as e:
+        raise OptionsError(f"{method}: {e}") from None
     return options

@@ -29,6 +29,13 @@ class SSROptions(MatchOptions):
 
     masks: bool = True                  # the test task's SPOT-Q masks on live and demo maps; false: ablation
     tie_break: str = choice("first", TIE_BREAKS)   # exact score ties: first pair, or the smallest L2CD
+    embedders: Optional[list[str]] = None   # SPOT-Q checkpoint files to embed with, in pair order (default:
+    #                                         the other three tasks' shipped policies at policy_seed)
+
+    def check(self) -> None:
+        if self.embedders is not None and not self.embedders:
+            raise ValueError("method.options.embedders=[]: give one or more SPOT-Q checkpoint files, or leave it "
+                             "out for the other three tasks' shipped policies")
 
 
 @dataclass

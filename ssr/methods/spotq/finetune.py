@@ -120,7 +120,8 @@ def load_finetuned(base: str, fold: str, profile_name: str, checkpoint_dir: str 
     replaced."""
     path = finetuned_path(base, fold, profile_name, checkpoint_dir, seed, train)
     cmd = finetune_command(fold, profile_name, seed, train)
-    emb = load_spotq_file(path, cmd, expect_world=load_profile(profile_name).world, device=device)
+    emb = load_spotq_file(path, cmd, expect_world=load_profile(profile_name).world, device=device,
+                          expect={"kind": "spotq-finetune", "profile": profile_name})
     meta = emb.sidecar
     if (meta.get("task"), meta.get("fold"), meta.get("seed")) != (base, fold, int(seed)):
         raise CheckpointError(f"{path} holds base {meta.get('task')!r} fine-tuned on {meta.get('fold')!r} seed "

@@ -96,11 +96,15 @@ def _cfg(cls, values: dict):
 
 
 def load_spotq_file(path: str | Path, make_cmd: str | None = None, expect_world: WorldCfg | None = None,
-                    device: str = "cpu") -> SpotQEmbedder:
+                    device: str = "cpu", expect: dict | None = None) -> SpotQEmbedder:
     """Load one SPOT-Q checkpoint (sha256-verified against its sidecar, weights_only=True).
 
-    expect_world: if given, the checkpoint's heightmap_px and n_rotations must match it."""
-    payload, meta = load_checkpoint(path, make_cmd=make_cmd)
+    expect_world: if given, the checkpoint's heightmap_px and n_rotations must match it.
+    expect: sidecar fields it must have (``ssr.core.checkpoints.check_identity``); its "task" is
+    also checked against the task stored in the weights file."""
+    payload, meta = load_checkpoint(path, make_cmd=make_cmd, expect=expect)
+    if expect and "task" in expect and payload.get("task") is not None and str(payload["task"]) != expect["task"]:
+        raise CheckpointError(f"checkpoint {path} holds a {payload['task']} policy, but {expect['task']} was asked for")
     try:
         world = _cfg(WorldCfg, payload["world"])
         spotq = _cfg(SpotQCfg, {**payload["spotq"], "densenet_weights": None})  # the state dict has the weights
@@ -131,7 +135,8 @@ def load_spotq(task: str, profile_name: str, checkpoint_dir: str | Path | None =
     when the file is missing, and refusing a file whose sha256 differs from its sidecar."""
     profile = load_profile(profile_name)
     return load_spotq_file(checkpoint_path(task, profile_name, checkpoint_dir, seed),
-                           pretrain_command(task, profile_name, seed), expect_world=profile.world, device=device)
+                           pretrain_command(task, profile_name, seed), expect_world=profile.world, device=device,
+                           expect={"kind": "spotq", "task": task, "seed": int(seed), "profile": profile_name})
 
 
 def spotq_payload(net: QNetwork, task: str, profile: Profile, state_dict: dict | None = None) -> dict:

@@ -31,9 +31,11 @@ def checkpoint_path(fold: str, profile_name: str, seed: int = 0) -> Path:
     return REPO / "checkpoints" / profile_name / f"transporter-{fold}-s{int(seed)}.pt"
 
 
-def load_model(path: str | os.PathLike, make_cmd: str | None = None) -> tuple[TransporterModel, dict]:
-    """Checkpoint file -> (model in eval mode, sidecar). sha256-verified by ssr.core.checkpoints."""
-    payload, sidecar = load_checkpoint(path, make_cmd=make_cmd)
+def load_model(path: str | os.PathLike, make_cmd: str | None = None,
+               expect: dict | None = None) -> tuple[TransporterModel, dict]:
+    """Checkpoint file -> (model in eval mode, sidecar). sha256-verified by ssr.core.checkpoints,
+    which also checks the sidecar's fields against ``expect`` (e.g. fold, seed, profile)."""
+    payload, sidecar = load_checkpoint(path, make_cmd=make_cmd, expect=expect)
     if payload.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a TransporterNet checkpoint (format={payload.get('format')!r}, "
                               f"expected {FORMAT!r})")
@@ -48,11 +50,11 @@ class TransporterPolicy:
     name = "transporter"
 
     def __init__(self, source: str | os.PathLike | TransporterModel, profile: Profile, *,
-                 make_cmd: str | None = None, sidecar: dict | None = None):
+                 make_cmd: str | None = None, sidecar: dict | None = None, expect: dict | None = None):
         if isinstance(source, TransporterModel):
             self.model, self.sidecar = source.eval(), dict(sidecar or {})
         else:
-            self.model, self.sidecar = load_model(source, make_cmd)
+            self.model, self.sidecar = load_model(source, make_cmd, expect)
         cfg, w = self.model.config, profile.world
         if (cfg["px"], cfg["n_world_rot"]) != (w.heightmap_px, w.n_rotations):
             raise CheckpointError(
@@ -127,4 +129,5 @@ def build_transporter(fold: str, profile: Profile | str, *, env=None, checkpoint
     profile = load_profile(profile) if isinstance(profile, str) else profile
     cmd = train_command(fold, profile.name, seed)
     path = checkpoint_path(fold, profile.name, seed) if checkpoint is None else Path(checkpoint)
-    return TransporterPolicy(path, profile, make_cmd=cmd)
+    expect = {"fold": fold, "profile": profile.name, **({"seed": int(seed)} if checkpoint is None else {})}
+    return TransporterPolicy(path, profile, make_cmd=cmd, expect=expect)

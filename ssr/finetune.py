@@ -146,8 +146,10 @@ def run_job(cfg: DictConfig | FinetuneJobCfg) -> list[dict]:
     import torch
 
     from ssr.core.checkpoints import REPO, CheckpointError
+    from ssr.harness.claims import exclusive
     from ssr.harness.jobs import job_threads
     from ssr.methods import other_tasks
+    from ssr.methods.spotq.finetune import finetuned_path
     from ssr.records.demos import DemoError
 
     job = check(cfg) if isinstance(cfg, FinetuneJobCfg) else resolve(cfg)
@@ -156,9 +158,11 @@ def run_job(cfg: DictConfig | FinetuneJobCfg) -> list[dict]:
     ckpt, demos = REPO / job.checkpoint_dir, REPO / job.demo_dir
     metas = []
     for base in other_tasks(job.fold):
+        product = finetuned_path(base, job.fold, job.profile.name, _out_dir(job), job.seed, recipe.train)
         try:
-            meta = finetune_base(base, job.fold, job.profile, job.seed, recipe, ckpt, _out_dir(job), demos, job.device,
-                                 job.force, job.progress_bar)
+            with exclusive(product, f"{base} on {job.fold} seed {job.seed}"):
+                meta = finetune_base(base, job.fold, job.profile, job.seed, recipe, ckpt, _out_dir(job), demos,
+                                     job.device, job.force, job.progress_bar)
         except (CheckpointError, DemoError) as e:
             raise JobFailed(f"cannot fine-tune {base} on {job.fold}: {e}") from None
         print(json.dumps({k: meta.get(k) for k in ("task", "fold", "seed", "train", "steps", "kept_step", "kept_loss",

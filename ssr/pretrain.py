@@ -122,14 +122,17 @@ def run_job(cfg: DictConfig) -> dict:
     shipped checkpoint's sidecar. Raises BadInput or JobFailed (one line each)."""
     job = resolve(cfg)
     from ssr.core.checkpoints import CheckpointError
+    from ssr.harness.claims import exclusive
     from ssr.harness.jobs import bar_position, job_threads
     from ssr.methods.spotq.trainer import ResumeError, pretrain
 
     threads = job_threads(job.threads if job.threads is not None else job.profile.spotq.threads)
     profile = replace(job.profile, spotq=replace(job.profile.spotq, threads=threads))  # the trainer sets it
     try:
-        meta = pretrain(job.task, profile, run_dir=job.run_dir, checkpoint_dir=job.checkpoint_dir, device=job.device,
-                        progress_bar=job.progress_bar, seed=job.seed, bar_position=bar_position())
+        with exclusive(job.checkpoint, f"{job.task} seed {job.seed}"):
+            meta = pretrain(job.task, profile, run_dir=job.run_dir, checkpoint_dir=job.checkpoint_dir,
+                            device=job.device, progress_bar=job.progress_bar, seed=job.seed,
+                            bar_position=bar_position())
     except (ResumeError, CheckpointError) as e:
         raise JobFailed(str(e).splitlines()[0]) from None
     print(json.dumps({k: meta.get(k) for k in SUMMARY_KEYS}), flush=True)

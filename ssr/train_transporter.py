@@ -85,6 +85,7 @@ def run_job(cfg: DictConfig) -> dict:
     checkpoint's sidecar. Raises BadInput or JobFailed (one line each), KeyboardInterrupt when a
     signal stopped it."""
     c = resolve(cfg)
+    from ssr.harness.claims import exclusive
     from ssr.methods.training import ResumeError
     from ssr.methods.transporter.train import TransporterTrainError, train_fold
     from ssr.records.demos import DemoError
@@ -94,8 +95,9 @@ def run_job(cfg: DictConfig) -> dict:
     meta = _finished(ckpt, c, steps)
     if meta is None:
         try:
-            res = train_fold(c.fold, c.profile, c.seed, steps, c.n_demos, c.fresh, REPO / c.run_dir,
-                             REPO / c.checkpoint_dir, REPO / c.demo_dir, c.progress_bar)
+            with exclusive(ckpt, f"{c.fold} seed {c.seed}"):
+                res = train_fold(c.fold, c.profile, c.seed, steps, c.n_demos, c.fresh, REPO / c.run_dir,
+                                 REPO / c.checkpoint_dir, REPO / c.demo_dir, c.progress_bar)
         except (TransporterTrainError, ResumeError, DemoError) as e:
             raise sw.JobFailed(str(e).splitlines()[0]) from None
         if not res.completed:

@@ -187,6 +187,26 @@ def test_disk_cache_is_reused_by_a_new_policy(tmp_path):
     assert other.calls == 3
 
 
+def test_a_zeroed_or_foreign_disk_cache_entry_is_recomputed(tmp_path):
+    """Issue 23 CACHE: an entry whose values were zeroed (a valid file) changed decisions under an
+    unchanged fingerprint; entries now carry their sha256 and their checkpoint's."""
+    a1, d1 = make([PatchEmbedder()], cache_dir=tmp_path).act(obs())
+    files = sorted(tmp_path.rglob("*.pt"))
+    entry = torch.load(files[0], weights_only=True)
+    torch.save({**entry, "ase": torch.zeros_like(entry["ase"])}, files[0])           # zeroed values
+    entry1 = torch.load(files[1], weights_only=True)
+    torch.save({**entry1, "embedder_sha256": "f" * 64}, files[1])                  # another checkpoint's
+    emb = PatchEmbedder()
+    with pytest.warns(UserWarning) as caught:
+        a2, d2 = make([emb], cache_dir=tmp_path).act(obs())
+    text = " ".join(str(w.message) for w in caught)
+    assert "do not match the sha256" in text and "another checkpoint" in text
+    assert d2["cache_disk_hits"] == 0 and d2["demo_embeds"] == 2
+    assert a2 == a1 and np.array_equal(d2["C"], d1["C"])
+    a3, d3 = make([PatchEmbedder()], cache_dir=tmp_path).act(obs())                # rewritten, good again
+    assert d3["cache_disk_hits"] == 2 and a3 == a1
+
+
 def test_missing_demo_steps_are_skipped_or_raise():
     partial = [FakeDemo(11, 4, 4, 1), FakeDemo(12, 10, 5, 0, progresses=(1,))]
     pol = make([PatchEmbedder()], demos=partial)

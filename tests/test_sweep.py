@@ -154,6 +154,26 @@ def test_two_concurrent_sweeps_split_the_work(tmp_path):
 
 
 @pytest.mark.slow
+def test_concurrent_sweeps_with_other_inputs_never_mix_one_cell(tmp_path):
+    """Issue 23 K3: friction 0.5 and 0.7 started together into one out= both exited 0 and the cell
+    held trials of both. Now the cell's .inputs.json names one config: the other sweep stops."""
+    out = tmp_path / "runs"
+    base = [sys.executable, "-m", "ssr.sweep", "method=random", "fold=row", "trials=6", *SMOKE, f"out={out}",
+            "progress_bar=false"]
+    procs = [subprocess.Popen(base + [f"profile.world.friction={f}"], cwd=REPO, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for f in (0.5, 0.7)]
+    results = [p.communicate(timeout=600) for p in procs]
+    codes = sorted(p.returncode for p in procs)
+    assert codes == [0, 1], results
+    loser = results[[p.returncode for p in procs].index(1)][1]
+    assert "other inputs" in loser and "Traceback" not in loser
+    rows = index_rows(out)
+    assert len({r["config"] for r in rows}) == 1 and sorted(r["trial"] for r in rows) == list(range(6))
+    marker = json.loads((out / "random" / "row" / "s0" / ".inputs.json").read_text())
+    assert marker["config"] == rows[0]["config"]
+
+
+@pytest.mark.slow
 def test_symlinked_tmp_is_refused(tmp_path):
     out = tmp_path / "runs"
     target = tmp_path / "precious.txt"

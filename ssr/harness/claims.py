@@ -1,4 +1,5 @@
-"""Per-trial claims and the sweep folder's lock, so that several sweeps can share one ``out=``.
+"""Per-trial claims and the sweep folder's lock, so that several sweeps can share one ``out=``;
+the same claims keep two training runs from writing one checkpoint (:func:`exclusive`).
 
 A claim is the file ``trial_NNN.mcap.claim`` beside the record, created with
 ``O_CREAT | O_EXCL | O_NOFOLLOW`` (so exactly one process gets it, and a planted symlink is never
@@ -197,3 +198,19 @@ def holder(record: str | os.PathLike) -> str:
     """Who holds the claim of ``record``, for messages: ``pid 123 on host``."""
     info = read_claim(claim_path(record)) or {}
     return f"pid {info.get('pid', '?')} on {info.get('host', '?')}"
+
+
+@contextlib.contextmanager
+def exclusive(product: str | os.PathLike, what: str) -> Iterator[None]:
+    """Hold the claim of ``product`` (a file one training run writes: its checkpoint) for a
+    ``with`` block, as the sweep claims trials; a stale claim of a dead run is taken over. Two runs
+    that would write one file (issue 23, RACE/PC): the second raises JobFailed (one line)."""
+    from ssr.harness.sweeper import JobFailed
+
+    product = Path(product)
+    claim = try_claim(product, product.parent)
+    if claim is None:
+        raise JobFailed(f"{what}: another run ({holder(product)}) is writing {product}; let it finish, "
+                        "or stop it and run again")
+    with claim:
+        yield

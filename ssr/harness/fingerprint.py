@@ -68,6 +68,12 @@ def trial_inputs(*, method: str, options: Mapping[str, Any], policy_seed: int, p
     return tree
 
 
+def config_fingerprint(inputs: Mapping[str, Any]) -> str:
+    """sha256 of a trial's inputs without ``trial`` and ``trial_seed``: the same for every trial
+    made with one config (the summary's ``config``; tables flag a cell that holds two)."""
+    return fingerprint({k: v for k, v in inputs.items() if k not in ("trial", "trial_seed")})
+
+
 def fingerprint(inputs: Mapping[str, Any]) -> str:
     """sha256 (hex) of the canonical JSON of ``inputs``."""
     text = json.dumps(inputs, sort_keys=True, separators=(",", ":"), allow_nan=False)

@@ -16,6 +16,7 @@ trials) in three steps, after the policy is built.
 """
 from __future__ import annotations
 
+import json
 import os
 import sys
 from dataclasses import asdict, dataclass
@@ -79,6 +80,13 @@ class TrialPlan:
     inputs: dict
     fingerprint: str
     state: RecordState
+
+    @property
+    def config(self) -> str:
+        """sha256 of the inputs without the trial index and scene seed: one value per config."""
+        from ssr.harness.fingerprint import config_fingerprint
+
+        return config_fingerprint(self.inputs)
 
 
 def _say(text: str) -> None:
@@ -159,6 +167,43 @@ def reconcile(job: Job, trials: list[TrialPlan]) -> dict[int, dict]:
     return {tp.trial: tp.state.summary for tp in complete}
 
 
+CELL_INPUTS = ".inputs.json"
+
+
+def claim_cell(job: Job, tp: TrialPlan) -> None:
+    """Make ``<cell>/.inputs.json`` (the cell: one method, fold, policy seed and env folder) name
+    this job's config, created exclusively, so one cell never holds trials of two configs
+    whatever the timing of concurrent sweeps (issue 23, K3): a cell that names another config
+    stops the job, unless ``overwrite=changed`` (which re-points it before redoing the trials)."""
+    from ssr.harness.fingerprint import diff
+
+    marker = tp.path.parent / CELL_INPUTS
+    mine = {"config": tp.config, "inputs": {k: v for k, v in tp.inputs.items() if k not in ("trial", "trial_seed")}}
+    text = json.dumps(mine, sort_keys=True, indent=1) + "\n"
+    marker.parent.mkdir(parents=True, exist_ok=True)
+    if marker.is_symlink():
+        raise JobFailed(f"{marker} is a symlink; refusing to follow it: remove it and resume")
+    try:
+        fd = os.open(marker, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+    except FileExistsError:
+        try:
+            theirs = json.loads(marker.read_text())
+        except (OSError, ValueError):
+            theirs = {}
+        if theirs.get("config") == tp.config:
+            return
+        if job.overwrite != "changed":
+            what = diff(theirs.get("inputs"), mine["inputs"])
+            raise JobFailed(f"{marker.parent} holds trials of other inputs ({what}); give each set of inputs "
+                            "its own out= (or redo them with overwrite=changed)")
+        tmp = marker.with_name(f"{CELL_INPUTS}.{os.getpid()}.tmp")
+        tmp.write_text(text)
+        os.replace(tmp, marker)
+        return
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+
+
 def execute(job: Job, policy: Policy, trials: list[TrialPlan], done: dict[int, dict]) -> dict:
     """Run every trial that was not complete when planned (module docstring), adding each finished
     one to ``done``; returns the job's counts (:func:`run`)."""
@@ -171,6 +216,8 @@ def execute(job: Job, policy: Policy, trials: list[TrialPlan], done: dict[int, d
 
     pending = [tp for tp in trials if tp.state.kind != "done"]
     stats = {"ran": 0, "busy": 0, "damaged": 0, "redone": 0}
+    if pending:
+        claim_cell(job, pending[0])
     if not pending:
         _say(f"{job.label}: all {len(trials)} trials complete in {job.out}, nothing to do")
     method = {"name": job.method, "options": asdict(job.options), **({"_target_": job.target} if job.target else {})}
@@ -207,7 +254,8 @@ def execute(job: Job, policy: Policy, trials: list[TrialPlan], done: dict[int, d
                 raise JobFailed(f"{tmp} is a symlink (to {os.readlink(tmp)}); refusing to write a record "
                                 "through it: remove it and resume")
             row = run_trial(job.method, policy, job.fold, tp.trial, job.profile, job.env, tp.path, resolved,
-                            policy_seed=job.policy_seed, fingerprint={"sha256": tp.fingerprint, "inputs": tp.inputs})
+                            policy_seed=job.policy_seed,
+                            fingerprint={"sha256": tp.fingerprint, "inputs": tp.inputs, "config": tp.config})
             upsert_row(job.out, row_of(row, tp.rel))
         done[tp.trial] = row
         stats["ran"] += 1

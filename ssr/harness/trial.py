@@ -112,7 +112,8 @@ def run_trial(method: str, policy: Policy, fold: str, trial: int, profile: Profi
                                redraws=world.redraws, tied_decisions=tied, pair_decisions=decided,
                                profile=profile.name, wall_s=time.perf_counter() - t_start,
                                path=RunLayout(method, fold, policy_seed, env_cfg.name, trial).rel.as_posix(),
-                               fingerprint=(fingerprint or {}).get("sha256")).to_dict()
+                               fingerprint=(fingerprint or {}).get("sha256"),
+                               config=(fingerprint or {}).get("config")).to_dict()
             rec.log_summary(summary)
         return summary
     finally:

@@ -57,7 +57,8 @@ class TrialRow:
     (decisions between policy-demo pairs) and ``tied_decisions`` (those with more than one pair
     at the minimum); ``profile``; ``wall_s`` (seconds, wall clock); ``path`` (the record's,
     relative to OUT, ``/``-separated); ``fingerprint`` (sha256 hex of the trial's inputs, None
-    without one).
+    without one); ``config`` (sha256 hex of those inputs without the trial index and scene seed:
+    one value for every trial of one config; None in records made before it existed).
     """
 
     method: str = field(metadata=_COLUMN)
@@ -84,6 +85,7 @@ class TrialRow:
     wall_s: float
     path: str
     fingerprint: str | None
+    config: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """{field: value} in field order, the values as given (not copied)."""
@@ -123,7 +125,7 @@ JSON_SCHEMAS: dict[str, dict] = {
                        "max_progress": {"type": "integer"}, "progress_seq": {"type": "array"},
                        "had_reversal": {"type": "boolean"}, "end_reason": {"type": ["string", "null"]},
                        "policy_seed": {"type": "integer", "minimum": 0},
-                       "fingerprint": {"type": ["string", "null"]}},
+                       "fingerprint": {"type": ["string", "null"]}, "config": {"type": ["string", "null"]}},
     },
 }
 

@@ -78,6 +78,14 @@ class DemoLike(Protocol):
         """Raise ssr.records.demos.DemoError (a ValueError) when the demo lacks that step."""
 
 
+def _tensor_sha256(t: torch.Tensor) -> str:
+    """sha256 of a CPU tensor's dtype, shape and bytes."""
+    t = t.detach().cpu().contiguous()
+    h = hashlib.sha256(f"{t.dtype}{tuple(t.shape)}".encode())
+    h.update(t.numpy().tobytes())
+    return h.hexdigest()
+
+
 def _frame_hash(step: DemoStepLike) -> str:
     """12 hex digits identifying a demo frame and action, so a stale disk cache never matches."""
     h = hashlib.sha1()
@@ -213,13 +221,14 @@ class SSRPolicy:
             path = self._cache_path(m, self.demos[n], step, p, primitive)
             if path.exists():
                 try:
-                    H = torch.load(path, weights_only=True)["ase"]
-                    if tuple(H.shape[:1]) == (self.A,) and H.ndim == 2:
+                    entry = torch.load(path, weights_only=True)
+                    H, problem = entry["ase"], self._cache_problem(entry, m)
+                    if problem is None:
                         stats["cache_hits"] += 1
                         stats["disk_hits"] += 1
                         self._ase_cache[key] = H = ASEMap(H)
                         return H
-                    warnings.warn(f"ignoring {path}: shape {tuple(H.shape)}, expected ({self.A}, D)")
+                    warnings.warn(f"ignoring demo ASE cache {path}: {problem}; recomputing it")
                 except Exception as err:  # any unreadable cache file is recomputed, never fatal
                     warnings.warn(f"ignoring unreadable demo ASE cache {path}: {err}")
         H = self._embed(m, step.color, step.depth, primitive)
@@ -228,12 +237,27 @@ class SSRPolicy:
             return ASEMap(H)
         H = H.clone()   # never alias a buffer the embedder may reuse
         if path is not None:
+            from ssr.core.checkpoints import atomic_torch_save
+
+            ase = H.cpu().contiguous()
             path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(f".tmp{os.getpid()}")
-            torch.save({"ase": H.cpu().contiguous(), "embedder": self.embedders[m].name}, tmp)
-            os.replace(tmp, path)
+            atomic_torch_save(path, {"ase": ase, "embedder": self.embedders[m].name,
+                                     "embedder_sha256": self.embedders[m].sha256, "sha256": _tensor_sha256(ase)})
         self._ase_cache[key] = H = ASEMap(H)
         return H
+
+    def _cache_problem(self, entry: dict, m: int) -> str | None:
+        """Why a loaded cache entry cannot be used (None: it can): it must be of embedder m's
+        checkpoint, (A, D), and its values must hash to the sha256 stored when it was written
+        (a zeroed or edited entry would change decisions under an unchanged fingerprint)."""
+        H = entry.get("ase")
+        if not isinstance(H, torch.Tensor) or H.ndim != 2 or H.shape[0] != self.A:
+            return f"shape {tuple(getattr(H, 'shape', ()))}, expected ({self.A}, D)"
+        if entry.get("embedder_sha256") != self.embedders[m].sha256:
+            return "written for another checkpoint (or before entries were verified)"
+        if entry.get("sha256") != _tensor_sha256(H):
+            return "its values do not match the sha256 stored with them"
+        return None
 
     def _demo_mask(self, n: int, step: DemoStepLike, p: int, primitive: str) -> np.ndarray | None:
         key = (n, p, primitive)

@@ -176,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         print(path)
         return 0
     n = profile.eval.n_demos if args.n is None else args.n
-    for task in tqdm(tasks, desc="demos", unit="task"):
+    for task in tqdm(tasks, desc="demos", unit="task", disable=None):   # None: no bar unless stderr is a terminal
         for i, demo in enumerate(scripted_demos(task, profile, n)):
             path = save_demo(demo, demo_path(task, profile.name, i, root), profile)
             progress = [s.progress_after for s in demo.steps]

@@ -17,6 +17,7 @@ finished base policy prints one JSON line.
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Optional, Sequence
@@ -25,7 +26,18 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
 from ssr.core.config import TASKS, Profile
-from ssr.harness.sweeper import App, BadInput, JobFailed, check_name, check_profile, hydra_app, typed
+from ssr.harness.sweeper import (
+    App,
+    BadInput,
+    JobFailed,
+    check_group_names,
+    check_name,
+    check_profile,
+    hydra_app,
+    nonempty_dirs,
+    typed,
+    writable_dir,
+)
 from ssr.methods.spotq.finetune import FinetuneRecipe
 
 
@@ -110,6 +122,9 @@ def _rel(p: Path) -> str:
     return str(p.relative_to(REPO)) if p.is_relative_to(REPO) else str(p)
 
 
+DEVICES = ("cpu", "cuda")
+
+
 def check(job: FinetuneJobCfg) -> FinetuneJobCfg:
     """The checks of one (fold, seed) job; BadInput names what is wrong."""
     check_name("fold", job.fold, TASKS, "python -m ssr.finetune")
@@ -122,11 +137,16 @@ def check(job: FinetuneJobCfg) -> FinetuneJobCfg:
         raise BadInput(f"seed={job.seed}: training seeds are >= 0")
     if job.threads < 0:
         raise BadInput(f"threads={job.threads}: give 1 or more torch threads per job, or 0 for auto")
+    if job.device not in DEVICES and not job.device.startswith("cuda:"):
+        raise BadInput(f"device={job.device!r}; valid: {', '.join(DEVICES)}, cuda:N")
+    nonempty_dirs(job, "checkpoint_dir", "demo_dir", "out")
+    writable_dir(_out_dir(job), "out" if job.out else "checkpoint_dir", "the fine-tuned checkpoints")
     return job
 
 
 def resolve(cfg: DictConfig) -> FinetuneJobCfg:
     """One composed job config, typed (FinetuneJobCfg) and checked; BadInput names what is wrong."""
+    check_group_names(cfg, "profile")
     return check(typed(cfg, FinetuneJobCfg, "python -m ssr.finetune"))
 
 
@@ -162,7 +182,7 @@ def run_job(cfg: DictConfig | FinetuneJobCfg) -> list[dict]:
         try:
             with exclusive(product, f"{base} on {job.fold} seed {job.seed}"):
                 meta = finetune_base(base, job.fold, job.profile, job.seed, recipe, ckpt, _out_dir(job), demos,
-                                     job.device, job.force, job.progress_bar)
+                                     job.device, job.force, job.progress_bar and sys.stderr.isatty())
         except (CheckpointError, DemoError) as e:
             raise JobFailed(f"cannot fine-tune {base} on {job.fold}: {e}") from None
         print(json.dumps({k: meta.get(k) for k in ("task", "fold", "seed", "train", "steps", "kept_step", "kept_loss",

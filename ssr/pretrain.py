@@ -23,6 +23,7 @@ its last resume state; a finished run is not retrained. Each finished job prints
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Optional, Sequence
@@ -36,9 +37,11 @@ from ssr.harness.sweeper import (
     App,
     BadInput,
     JobFailed,
+    check_group_names,
     check_name,
     check_profile,
     hydra_app,
+    nonempty_dirs,
     runs_kept,
     typed,
     writable_dir,
@@ -110,6 +113,8 @@ def resolve(cfg: DictConfig) -> PretrainJob:
                        "profile.spotq.threads")
     if c.profile.spotq.threads < 0:
         raise BadInput(f"profile.spotq.threads={c.profile.spotq.threads}: give 1 or more, or 0 for auto")
+    nonempty_dirs(c, "run_dir", "checkpoint_dir")
+    check_group_names(cfg, "profile")
     run_root, ckpt = REPO / c.run_dir, REPO / c.checkpoint_dir
     writable_dir(run_root, "run_dir", "resume state and learning curves")
     writable_dir(ckpt, "checkpoint_dir", "the shipped checkpoints")
@@ -131,7 +136,7 @@ def run_job(cfg: DictConfig) -> dict:
     try:
         with exclusive(job.checkpoint, f"{job.task} seed {job.seed}"):
             meta = pretrain(job.task, profile, run_dir=job.run_dir, checkpoint_dir=job.checkpoint_dir,
-                            device=job.device, progress_bar=job.progress_bar, seed=job.seed,
+                            device=job.device, progress_bar=job.progress_bar and sys.stderr.isatty(), seed=job.seed,
                             bar_position=bar_position())
     except (ResumeError, CheckpointError) as e:
         raise JobFailed(str(e).splitlines()[0]) from None

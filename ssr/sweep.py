@@ -27,17 +27,19 @@ from typing import Any, Optional, Sequence
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig
 
-from ssr.core.config import TASKS, EnvCfg, Profile
+from ssr.core.config import TASKS, EnvCfg, Profile, validate_env
 from ssr.harness.jobs import Job, bar_position, job_threads  # noqa: F401 (re-exported)
 from ssr.harness.sweeper import (  # noqa: F401 (re-exported)
     App,
     BadInput,
     JobFailed,
+    check_group_names,
     check_profile,
     choices,
     default_choice,
     group_values,
     hydra_app,
+    nonempty_dirs,
     searchpath_of,
     typed,
     writable_dir,
@@ -124,6 +126,7 @@ def resolve(cfg: DictConfig) -> Job:
     from ssr.methods.options import OptionsError, typed_options
 
     schema: SweepCfg = typed(cfg, SweepCfg, "python -m ssr.sweep")
+    check_group_names(cfg, "profile", "env")
     method, fold = schema.method.name, schema.fold
     if method == "all" or fold == "all":
         raise BadInput("method=all / fold=all reached a job: "
@@ -135,6 +138,10 @@ def resolve(cfg: DictConfig) -> Job:
     except (MethodError, OptionsError) as e:
         raise BadInput(str(e)) from None
     check_profile(schema.profile)
+    try:
+        validate_env(schema.env)
+    except ValueError as e:
+        raise BadInput(str(e)) from None
     _check_seed_ranges(schema.profile)
     n = schema.trials if schema.trials is not None else schema.profile.eval.trials
     if n < 1:
@@ -157,6 +164,7 @@ def resolve(cfg: DictConfig) -> Job:
         hooks.check_available(schema.video, schema.view)
     except hooks.HookError as e:
         raise BadInput(str(e)) from None
+    nonempty_dirs(schema, "out")
     out = Path(schema.out)
     check_out(out)
     legacy = _legacy_records(out, method, fold, schema.env.name)

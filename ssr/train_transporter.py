@@ -15,6 +15,7 @@ with as many steps is not retrained. Each finished job prints one JSON line.
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional, Sequence
@@ -58,6 +59,8 @@ def resolve(cfg: DictConfig) -> TransporterTrainCfg:
         raise sw.BadInput(f"steps={c.steps}: must be >= 0")
     if c.n_demos is not None and c.n_demos < 1:
         raise sw.BadInput(f"n_demos={c.n_demos}: need at least 1")
+    sw.nonempty_dirs(c, "run_dir", "checkpoint_dir", "demo_dir")
+    sw.check_group_names(cfg, "profile")
     sw.writable_dir(REPO / c.run_dir, "run_dir", "resume states")
     sw.writable_dir(REPO / c.checkpoint_dir, "checkpoint_dir", "the shipped checkpoints")
     return c
@@ -97,7 +100,8 @@ def run_job(cfg: DictConfig) -> dict:
         try:
             with exclusive(ckpt, f"{c.fold} seed {c.seed}"):
                 res = train_fold(c.fold, c.profile, c.seed, steps, c.n_demos, c.fresh, REPO / c.run_dir,
-                                 REPO / c.checkpoint_dir, REPO / c.demo_dir, c.progress_bar)
+                                 REPO / c.checkpoint_dir, REPO / c.demo_dir,
+                                 c.progress_bar and sys.stderr.isatty())
         except (TransporterTrainError, ResumeError, DemoError) as e:
             raise sw.JobFailed(str(e).splitlines()[0]) from None
         if not res.completed:

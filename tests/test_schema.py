@@ -29,7 +29,7 @@ def test_to_dict_is_the_summary_as_the_sweep_writes_it():
     assert list(d) == ["method", "fold", "task", "env", "trial", "seed", "policy_seed", "success", "n_actions",
                        "ideal_actions", "max_progress", "progress_seq", "had_reversal", "train_steps",
                        "annotated_actions", "initial_progress", "end_reason", "redraws", "tied_decisions",
-                       "pair_decisions", "profile", "wall_s", "path", "fingerprint"]
+                       "pair_decisions", "profile", "wall_s", "path", "fingerprint", "config"]
     assert d["progress_seq"] is ROW.progress_seq and json.loads(json.dumps(d)) == d
 
 

@@ -200,6 +200,11 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f"{what} takes key=value options only, not {' '.join(extra)!r}")
         for key in ("trials", "repeats", "towers", "n_jobs", "rounds", "px", "rotations"):
             at_least(key, getattr(a, key, None), 1)
+        if getattr(a, "profile", None) is not None:
+            try:
+                load_profile(a.profile)
+            except ValueError as e:
+                raise UsageError(str(e)) from None
     except UsageError as e:
         print(f"error: {what}: {e}", file=sys.stderr)
         return 2

@@ -2,7 +2,8 @@
 mode, so a misspelt key or a wrongly typed value fails loudly instead of being ignored."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import re
+from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Optional
 
@@ -15,19 +16,45 @@ TASKS = ("stack", "row", "unstack", "vertical_square")
 # The same names in the original code's order, which is the order of SSR's embedding functions
 # (ssr.methods.other_tasks); a new task goes at the end of both.
 ORIGINAL_TASK_ORDER = ("row", "stack", "unstack", "vertical_square")
+NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")   # profile and env names: one safe path part
+
+
+def bounded(default, lo=None, hi=None, *, lo_open: bool = False, hi_open: bool = False):
+    """A numeric config field with its valid range, checked by :func:`check_ranges` (None: unbounded
+    on that side; ``*_open``: the bound itself is excluded). A None value is not checked."""
+    return field(default=default, metadata={"range": (lo, hi, lo_open, hi_open)})
+
+
+def check_ranges(cfg, prefix: str = "") -> None:
+    """ValueError, naming the key and its range, for the first field of the dataclass ``cfg`` (and
+    of its dataclass fields) outside the range :func:`bounded` gave it."""
+    for f in fields(cfg):
+        value = getattr(cfg, f.name)
+        if is_dataclass(value):
+            check_ranges(value, f"{prefix}{f.name}.")
+            continue
+        if "range" not in f.metadata or value is None:
+            continue
+        lo, hi, lo_open, hi_open = f.metadata["range"]
+        below = lo is not None and (value <= lo if lo_open else value < lo)
+        above = hi is not None and (value >= hi if hi_open else value > hi)
+        if below or above or value != value:   # NaN is in no range
+            left = "" if lo is None else f"{'>' if lo_open else '>='} {lo:g}"
+            right = "" if hi is None else f"{'<' if hi_open else '<='} {hi:g}"
+            raise ValueError(f"{prefix}{f.name}={value}: must be {' and '.join(x for x in (left, right) if x)}")
 
 
 @dataclass
 class WorldCfg:
-    heightmap_px: int = 64          # heightmap side in pixels; resolution = 0.448 m / px
-    n_rotations: int = 8            # gripper yaws evenly over 360 degrees
-    block_size_m: float = 0.05
-    block_mass_kg: float = 0.1
-    friction: float = 0.5           # lateral friction of blocks and fingers
-    sim_hz: int = 240
-    solver_iterations: int = 50
-    finger_force_n: float = 40.0
-    max_trial_actions: int = 30
+    heightmap_px: int = bounded(64, 16, 512)  # heightmap side in pixels; resolution = 0.448 m / px
+    n_rotations: int = bounded(8, 1, 64)  # gripper yaws evenly over 360 degrees
+    block_size_m: float = bounded(0.05, 0.01, 0.2)
+    block_mass_kg: float = bounded(0.1, 0.0, 10.0, lo_open=True)
+    friction: float = bounded(0.5, 0.0, 5.0, lo_open=True)  # lateral friction of blocks and fingers
+    sim_hz: int = bounded(240, 60, 2000)
+    solver_iterations: int = bounded(50, 1, 1000)
+    finger_force_n: float = bounded(40.0, 0.0, 1000.0, lo_open=True)
+    max_trial_actions: int = bounded(30, 1, 1000)
     # Test-protocol switches (issue 9). The defaults are the original's protocol; the other values
     # restore this harness's earlier, easier behaviour so its effect can be measured.
     unstack_tower_yaw: str = "independent"  # "independent": each block its own yaw (original);
@@ -42,46 +69,46 @@ class WorldCfg:
 @dataclass
 class SpotQCfg:
     trunk: str = "small"            # "small" or "densenet121"
-    trunk_width: int = 32
+    trunk_width: int = bounded(32, 1, 1024)
     densenet_weights: Optional[str] = None  # optional local torchvision weights file; never downloaded
-    train_actions: int = 10000
-    trial_actions: int = 100        # actions per training trial before a reset
-    discount: float = 0.65
+    train_actions: int = bounded(10000, 1, 10_000_000)
+    trial_actions: int = bounded(100, 1, 10_000)  # actions per training trial before a reset
+    discount: float = bounded(0.65, 0.0, 1.0, hi_open=True)
     optimizer: str = "sgd"          # "sgd" (paper) or "adam"
-    lr: float = 1e-4
-    momentum: float = 0.9
-    weight_decay: float = 2e-5
-    explore_decay: float = 0.9996   # epsilon = max(0.5 * decay^t, 0.01)
-    replay_per_action: int = 1
-    checkpoint_every_s: float = 180.0
-    eval_trials: int = 50
-    eval_every_actions: int = 0     # 0: validate only at the end
+    lr: float = bounded(1e-4, 0.0, 1.0, lo_open=True)
+    momentum: float = bounded(0.9, 0.0, 1.0, hi_open=True)
+    weight_decay: float = bounded(2e-5, 0.0, 1.0)
+    explore_decay: float = bounded(0.9996, 0.0, 1.0, lo_open=True)  # epsilon = max(0.5 * decay^t, 0.01)
+    replay_per_action: int = bounded(1, 0, 100)
+    checkpoint_every_s: float = bounded(180.0, 0.0)
+    eval_trials: int = bounded(50, 1, 1000)
+    eval_every_actions: int = bounded(0, 0)  # 0: validate only at the end
     eval_dense_from: float = 1.0    # from this fraction of train_actions, validate every half interval
     reload_on_decline: bool = True  # the original's reload rule (ssr.methods.spotq.reload); false = off
-    threads: int = 1
+    threads: int = bounded(1, 0, 256)
 
 
 @dataclass
 class TransporterCfg:
-    n_pick_rotations: int = 8
-    n_place_rotations: int = 12
-    crop_px: int = 32
-    width_mult: float = 0.25
-    train_steps: int = 2000
-    lr: float = 1e-4
-    aug_rot_sigma_deg: float = 60.0
-    checkpoint_every_s: float = 180.0
-    threads: int = 1
+    n_pick_rotations: int = bounded(8, 1, 64)
+    n_place_rotations: int = bounded(12, 1, 64)
+    crop_px: int = bounded(32, 8, 256)
+    width_mult: float = bounded(0.25, 0.0, 4.0, lo_open=True)
+    train_steps: int = bounded(2000, 1, 10_000_000)
+    lr: float = bounded(1e-4, 0.0, 1.0, lo_open=True)
+    aug_rot_sigma_deg: float = bounded(60.0, 0.0, 360.0)
+    checkpoint_every_s: float = bounded(180.0, 0.0)
+    threads: int = bounded(1, 0, 256)
 
 
 @dataclass
 class EvalCfg:
-    trials: int = 50
-    n_demos: int = 2
-    seed_base: int = 100000         # test scenes use seed_base + 1000 * fold_index + trial
-    demo_seed_base: int = 900000    # demo seeds never overlap test seeds
-    val_seed_base: int = 500000     # checkpoint selection seeds, disjoint from both
-    no_change_limit: Optional[int] = 10   # end a trial as "no_change" when the no-change count
+    trials: int = bounded(50, 1, 1000)
+    n_demos: int = bounded(2, 1, 100)
+    seed_base: int = bounded(100000, 0, 2**31 - 1)  # test scenes use seed_base + 1000 * fold_index + trial
+    demo_seed_base: int = bounded(900000, 0, 2**31 - 1)  # demo seeds never overlap test seeds
+    val_seed_base: int = bounded(500000, 0, 2**31 - 1)  # checkpoint selection seeds, disjoint from both
+    no_change_limit: Optional[int] = bounded(10, 0)  # end a trial as "no_change" when the no-change count
                                           # exceeds this (original: 10); null = off
     no_change_counts: str = "grasps"      # what advances that count: "grasps" (original: a grasp
                                           # that changed nothing; a place never does), "all" (old)
@@ -104,13 +131,14 @@ class EnvCfg:
     """Perturbations of the nominal sim. ``shifted`` is a sim-to-real *proxy*, not a real cell."""
 
     name: str = "sim"
-    depth_noise_m: float = 0.0          # std of Gaussian noise on every depth pixel
-    depth_dropout: float = 0.0          # fraction of depth pixels set to 0 (missing returns)
-    color_gain_spread: float = 0.0      # per-trial lighting gain in [1 - s, 1 + s]
-    color_shift: float = 0.0            # per-trial, per-channel additive colour shift (0..255 units, std)
-    camera_offset_m: float = 0.0        # per-trial xy offset of the camera (uniform in a disc of this radius)
-    friction_spread: float = 0.0        # per-block friction scaled by U[1 - s, 1 + s]
-    block_size_spread_m: float = 0.0    # per-block side changed by U[-s, s]
+    depth_noise_m: float = bounded(0.0, 0.0, 0.1)  # std of Gaussian noise on every depth pixel
+    depth_dropout: float = bounded(0.0, 0.0, 1.0)  # fraction of depth pixels set to 0 (missing returns)
+    color_gain_spread: float = bounded(0.0, 0.0, 1.0)  # per-trial lighting gain in [1 - s, 1 + s]
+    color_shift: float = bounded(0.0, 0.0, 255.0)  # per-trial, per-channel additive colour shift (0..255 units, std)
+    # per-trial xy offset of the camera (uniform in a disc of this radius)
+    camera_offset_m: float = bounded(0.0, 0.0, 0.1)
+    friction_spread: float = bounded(0.0, 0.0, 1.0, hi_open=True)  # per-block friction scaled by U[1 - s, 1 + s]
+    block_size_spread_m: float = bounded(0.0, 0.0, 0.02, hi_open=True)  # per-block side changed by U[-s, s]
 
 
 def _load(schema, path: Path, overrides: dict | None = None):
@@ -131,11 +159,23 @@ def load_profile(name: str, overrides: dict | None = None) -> Profile:
 
 
 def load_env(name: str, overrides: dict | None = None) -> EnvCfg:
-    return _load(EnvCfg, CONF_DIR / "env" / f"{name}.yaml", overrides)
+    env = _load(EnvCfg, CONF_DIR / "env" / f"{name}.yaml", overrides)
+    validate_env(env)
+    return env
+
+
+def validate_env(env: EnvCfg) -> None:
+    """Reject perturbations outside their ranges and names that are not one safe path part (the
+    env's records go to ``.../s<k>/<env.name>/``)."""
+    check_ranges(env, "env.")
+    if not NAME_PATTERN.match(env.name):
+        raise ValueError(f"env.name={env.name!r}: give a plain name (letters, digits, _ . -), e.g. shifted")
 
 
 def validate_profile(prof: Profile) -> None:
     """Reject values the code cannot run with, with a message that says what to change."""
+    if not NAME_PATTERN.match(prof.name):
+        raise ValueError(f"name={prof.name!r}: give a plain name (letters, digits, _ . -), e.g. cpu")
     w = prof.world
     if w.heightmap_px < 16 or w.heightmap_px % 8:
         raise ValueError(f"world.heightmap_px={w.heightmap_px}: must be a multiple of 8 and >= 16")
@@ -164,6 +204,7 @@ def validate_profile(prof: Profile) -> None:
         raise ValueError(f"spotq.optimizer={prof.spotq.optimizer!r}; valid: sgd, adam")
     if prof.eval.trials < 1 or prof.eval.n_demos < 1:
         raise ValueError("eval.trials and eval.n_demos must be >= 1")
+    check_ranges(prof)   # after the checks above, whose messages say more
 
 
 def check_task(task: str) -> str:

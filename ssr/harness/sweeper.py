@@ -24,6 +24,7 @@ only from that namespace); it is a BasicSweeper whose ``sweep`` is :func:`sweep`
 from __future__ import annotations
 
 import importlib
+import os
 import shlex
 import sys
 import tempfile
@@ -335,6 +336,27 @@ def typed(cfg: DictConfig, schema: type, prog: str) -> Any:
         raise BadInput(str(e).splitlines()[0]) from None
 
 
+def check_group_names(cfg: DictConfig, *groups: str) -> None:
+    """BadInput when ``<group>.name`` was overridden away from the option chosen for the group
+    (``env=sim env.name=bogus`` would label sim's trials "bogus"): a profile's or env's name is
+    its config file's. Needs the ``hydra.runtime.choices`` of a launched job (absent: no check)."""
+    chosen = OmegaConf.select(cfg, "hydra.runtime.choices") or {}
+    for group in groups:
+        choice, name = chosen.get(group), OmegaConf.select(cfg, f"{group}.name")
+        if choice and name != choice:
+            raise BadInput(f"{group}.name={name!r}, but {group}={choice} was chosen: the {group}'s name is its "
+                           f"config file's; choose {group}=<name> (conf/{group}/<name>.yaml) instead")
+
+
+def nonempty_dirs(cfg: Any, *keys: str) -> None:
+    """BadInput for a folder key of ``cfg`` given as an empty string (``out=``), which would
+    otherwise mean the current folder or the checkout's root."""
+    for key in keys:
+        value = getattr(cfg, key)
+        if value is not None and not str(value).strip():
+            raise BadInput(f"{key}= is empty; give a folder (or leave the key out for its default)")
+
+
 def writable_dir(path: Path, key: str, what: str) -> None:
     """``path`` (given as ``key=``) is, or can be made, a folder this process can write; BadInput otherwise."""
     if path.exists() and not path.is_dir():
@@ -419,10 +441,20 @@ def _check_jobs(sweeper: Any, app: App, jobs: Sequence[Sequence[str]]) -> list:
     return checked
 
 
+def _check_n_jobs(n_jobs: Any) -> None:
+    """joblib's ``n_jobs``: 1 or more workers, or -1 .. -CPUs (all CPUs but |n| - 1)."""
+    if n_jobs is None:
+        return
+    cpus = os.cpu_count() or 1
+    if not isinstance(n_jobs, int) or n_jobs == 0 or n_jobs < -cpus:
+        fail(f"hydra.launcher.n_jobs={n_jobs}: give 1 or more parallel jobs, or -1 (all {cpus} CPUs) .. -{cpus}")
+
+
 def sweep(sweeper: Any, arguments: List[str]) -> Any:
     """``SSRSweeper.sweep`` (hydra_plugins/ssr_sweeper): ``sweeper`` is a configured BasicSweeper
     with ``app`` set (its ``hydra.sweeper.app``)."""
     app = load_app(sweeper.app)
+    _check_n_jobs(OmegaConf.select(sweeper.config, "hydra.launcher.n_jobs"))
     searchpath = [str(p) for p in (OmegaConf.select(sweeper.config, "hydra.searchpath") or [])]
     batches = job_list(sweeper._parse_config() + list(arguments), app, sweeper.max_batch_size, searchpath)
     checked = _check_jobs(sweeper, app, [j for b in batches for j in b])

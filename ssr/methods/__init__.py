@@ -32,7 +32,7 @@ def load_embedders(fold: str, profile: Profile, policy_seed: int = 0, paths: Seq
     from ssr.methods.spotq.policy import load_spotq, load_spotq_file
 
     if not paths:
-        return [load_spotq(t, profile.name, seed=policy_seed) for t in other_tasks(fold)]
+        return [load_spotq(t, profile.name, seed=policy_seed, world=profile.world) for t in other_tasks(fold)]
     embedders = [load_spotq_file(p, expect_world=profile.world, expect={"kind": "spotq"}) for p in paths]
     own = [p for p, e in zip(paths, embedders) if e.name == fold]
     if own:
@@ -64,7 +64,7 @@ def _ssr(mode: str) -> Builder:
     def build(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int, options: SSROptions) -> Policy:
         from ssr.records.demos import load_demos
 
-        demos = load_demos(fold, profile.name, profile.eval.n_demos)
+        demos = load_demos(fold, profile.name, profile.eval.n_demos, px=profile.world.heightmap_px)
         # train_steps 0: no training on the test task (the paper's convention)
         embedders = load_embedders(fold, profile, policy_seed, options.embedders)
         match = {k: v for k, v in asdict(options).items() if k != "embedders"}
@@ -79,7 +79,7 @@ def _ssr_ft(mode: str) -> Builder:
         from ssr.records.demos import demo_path, load_demos
 
         n = profile.eval.n_demos
-        demos = load_demos(fold, profile.name, n)
+        demos = load_demos(fold, profile.name, n, px=profile.world.heightmap_px)
         shas = [sha256_file(demo_path(fold, profile.name, i)) for i in range(n)]
         embedders = [load_finetuned(b, fold, profile.name, options.checkpoint_dir, policy_seed, options.finetune, shas)
                      for b in other_tasks(fold)]
@@ -97,7 +97,7 @@ def _spot_q(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int, opti
         embedder = load_spotq_file(options.checkpoint, expect_world=profile.world,
                                    expect={"kind": "spotq", "task": fold})
     else:
-        embedder = load_spotq(fold, profile.name, seed=policy_seed)
+        embedder = load_spotq(fold, profile.name, seed=policy_seed, world=profile.world)
     return SpotQPolicy(embedder, _place_dilation(fold))
 
 

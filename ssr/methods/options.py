@@ -5,7 +5,8 @@ holds the two together, so the options a trial's fingerprint records are what th
 they were typed). Values are checked as OmegaConf checks the profiles (``ssr.core.config``): a key
 the dataclass lacks, a value of the wrong type, or a value outside a field's :func:`choice`
 raises :class:`OptionsError`, one line naming the key and what is valid; so does a value that the
-dataclass's own :meth:`MethodOptions.check` refuses.
+dataclass's own :meth:`MethodOptions.check` refuses, or one outside the range a field declares
+with ``ssr.core.config.bounded``.
 """
 from __future__ import annotations
 
@@ -14,6 +15,8 @@ from typing import Any, Iterable, Mapping, Optional, Sequence
 
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
+
+from ssr.core.config import check_ranges
 
 
 class OptionsError(ValueError):
@@ -65,6 +68,7 @@ def typed_options(method: str, schema: type, values: Mapping[str, Any] | None = 
         if valid and getattr(options, f.name) not in valid:
             raise OptionsError(f"method.options.{f.name}={getattr(options, f.name)!r}: valid: {', '.join(valid)}")
     try:
+        check_ranges(options, "method.options.")
         options.check()
     except ValueError as e:
         raise OptionsError(f"{method}: {e}") from None

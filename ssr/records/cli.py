@@ -40,6 +40,15 @@ def main(argv: list[str] | None = None) -> int:
     if out.is_dir():
         print(f"error: --out {out} is a folder; give a file name", file=sys.stderr)
         return 2
-    n, complete = write_recovered(args.file, out)
+    if not out.parent.is_dir():
+        print(f"error: --out {out}: the folder {out.parent} does not exist; create it or give another path",
+              file=sys.stderr)
+        return 2
+    try:
+        n, complete = write_recovered(args.file, out)
+    except OSError as e:   # read-only folder, full disk
+        print(f"error: cannot write {out} ({e.strerror or e}); give --out in a folder you can write",
+              file=sys.stderr)
+        return 1
     print(f"{out}: {n} messages recovered ({'source was complete' if complete else 'source was truncated'})")
     return 0 if complete else (3 if n else 1)

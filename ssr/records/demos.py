@@ -169,15 +169,23 @@ def load_demo(path: str | Path, task: str | None = None, make_cmd: str | None = 
     return demo
 
 
-def load_demos(task: str, profile_name: str, n: int, root: Path = DEMO_DIR) -> list[Demo]:
-    """The first n demos of ``task``; a missing file names the command that makes it."""
+def load_demos(task: str, profile_name: str, n: int, root: Path = DEMO_DIR, px: int | None = None) -> list[Demo]:
+    """The first n demos of ``task``; a missing file names the command that makes it. ``px``: the
+    heightmap side the run uses (a profile that overrides heightmap_px cannot act from demos
+    recorded at another)."""
     check_task(task)
     out = []
     for i in range(n):
         path = demo_path(task, profile_name, i, root)
+        cmd = make_command(task, profile_name, n)
         if not path.exists():
-            raise DemoError(f"demo {path} not found; create it with: {make_command(task, profile_name, n)}")
-        out.append(load_demo(path, task, make_command(task, profile_name, n), profile_name))
+            raise DemoError(f"demo {path} not found; create it with: {cmd}")
+        demo = load_demo(path, task, cmd, profile_name)
+        have = demo.steps[0].depth.shape[0] if demo.steps else px
+        if px is not None and have != px:
+            raise DemoError(f"demo {path} was recorded at {have} px, but the run's heightmap_px is {px}; "
+                            f"record demos at that size (set heightmap_px in a profile, then: {cmd})")
+        out.append(demo)
     return out
 
 

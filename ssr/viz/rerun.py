@@ -37,7 +37,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import re
+import shutil
 import sys
 import warnings
 from pathlib import Path
@@ -114,20 +116,27 @@ def select(paths: Sequence[str | Path], method: str | None = None, fold: str | N
     trials that did not succeed, unfinished ones included; False keeps the successes)."""
     files = find_records(paths)
     want = {"method": method, "fold": fold, "env": env, "policy_seed": seed, "trial": trial}
-    out = []
+    out, others = [], 0   # others: records that match every filter but --failed / --succeeded
     for f in files:
         info = record_info(f)
         if info.get("env") is None:
             info["env"] = NOMINAL_ENV
         if any(v is not None and str(info.get(k)) != str(v) for k, v in want.items()):
             continue
+        others += 1
         if failed is not None and (info.get("success") is not True) != failed:
             continue
         out.append(f)
     if not out:
-        given = " ".join(f"--{k.replace('policy_', '')} {v}" for k, v in want.items() if v is not None)
-        given += {True: " --failed", False: " --succeeded", None: ""}[failed]
-        raise ViewError(f"none of the {len(files)} trial records under {' '.join(map(str, paths))} match{given}")
+        given = [f"--{k.replace('policy_', '')} {v}" for k, v in want.items() if v is not None]
+        outcome = {True: "--failed", False: "--succeeded", None: None}[failed]
+        why = ""
+        if outcome is not None:
+            given.append(outcome)
+            if others:
+                why = f" (without {outcome}: {others} match, all {'successes' if failed else 'failed or unfinished'})"
+        raise ViewError(f"none of the {len(files)} trial records under {' '.join(map(str, paths))} match "
+                        f"{' '.join(given)}{why}")
     return out
 
 
@@ -428,6 +437,69 @@ def convert(paths: Sequence[str | Path], rrd_path: str | Path) -> Path:
     return Path(rrd_path)
 
 
+# ------------------------------------------------------------------------------ the viewer
+
+
+def viewer_executable() -> str | None:
+    """The Rerun viewer to spawn: the ``rerun`` beside this interpreter (``.venv/bin/rerun`` when
+    run as ``.venv/bin/python -m ssr.view`` without an activated venv), else ``rerun`` on PATH, else
+    the binary inside the ``rerun_cli`` package (rerun-sdk's wheel); None when there is none."""
+    beside = Path(sys.executable).parent / "rerun"      # not resolved: a venv's python is a symlink
+    if beside.is_file() and os.access(beside, os.X_OK):
+        return str(beside)
+    on_path = shutil.which("rerun")
+    if on_path:
+        return on_path
+    try:
+        import rerun_cli
+    except ImportError:
+        return None
+    bundled = Path(rerun_cli.__file__).parent / "rerun"
+    return str(bundled) if bundled.is_file() and os.access(bundled, os.X_OK) else None
+
+
+def no_viewer_message() -> str:
+    """One line: what to install when :func:`viewer_executable` finds nothing."""
+    return (f"no Rerun viewer found (no rerun beside {sys.executable}, none on PATH): install it with "
+            f"`{sys.executable} -m pip install rerun-sdk=={rr.__version__}`, or write a file with --save OUT.rrd "
+            "(or --video OUT.mp4) instead")
+
+
+VIEWER_PORT = 9876   # rr.spawn's default: a viewer already listening there is joined, not spawned
+
+
+def _listening(port: int) -> bool:
+    import socket
+
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def _no_display() -> bool:
+    """Linux without X11 or Wayland: a spawned viewer would die at once (and the stream hang)."""
+    return sys.platform.startswith("linux") and not any(
+        os.environ.get(k) for k in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"))
+
+
+def spawn_viewer(rec: rr.RecordingStream, blueprint: rrb.Blueprint | None = None) -> None:
+    """Spawn (or join) a local viewer found by :func:`viewer_executable` and stream ``rec`` to it;
+    ViewError (one line) when no viewer is installed, there is no display to open it on, or it
+    does not start."""
+    exe = viewer_executable()
+    if exe is None:
+        raise ViewError(no_viewer_message())
+    if _no_display() and not _listening(VIEWER_PORT):
+        raise ViewError("no display to open the Rerun viewer on (DISPLAY and WAYLAND_DISPLAY are unset): write a "
+                        "file with --save OUT.rrd (open it with `rerun OUT.rrd` where there is a screen) or "
+                        "--video OUT.mp4")
+    try:
+        rr.spawn(port=VIEWER_PORT, executable_path=exe, recording=rec, default_blueprint=blueprint)
+    except RuntimeError as e:   # the viewer did not start (no display, a port in use, ...)
+        first = next((line.strip() for line in str(e).splitlines() if line.strip()), type(e).__name__)
+        raise ViewError(f"the Rerun viewer {exe} did not start: {first}") from None
+
+
 # ------------------------------------------------------------------------------ live
 
 
@@ -460,7 +532,7 @@ class LiveLogger:
         elif self.url is not None:
             self.rec.connect_grpc(self.url, default_blueprint=bp)
         elif self.spawn:
-            self.rec.spawn(default_blueprint=bp)
+            spawn_viewer(self.rec, bp)
         self.lg = _logger(self.rec, trial, prefix)
         self.lg.metadata(_metadata_markdown(trial))
 
@@ -517,7 +589,7 @@ def stream_trial(mcap_path: str | Path) -> None:
     the first call (one viewer per process), under its ``/<method>/<fold>/.../trial_NNN`` path."""
     if "rec" not in _STREAM:
         rec = rr.RecordingStream("see-spot-run-live")
-        rec.spawn()
+        spawn_viewer(rec)
         _STREAM["rec"] = rec
     trial = load([mcap_path])[0]
     log_trial(_STREAM["rec"], trial, trial_prefix(trial))
@@ -561,11 +633,11 @@ def main(argv: list[str] | None = None) -> int:
             print(convert(files, args.save))
             return 0
         trials, pre, bp = _prepare(files)
+        rec = rr.RecordingStream(APP_ID)
+        spawn_viewer(rec, bp)
     except (ValueError, RecordError) as e:   # ViewError, and bad --video targets
         print(f"ssr.view: {e}", file=sys.stderr)
         return 2
-    rec = rr.RecordingStream(APP_ID)
-    rec.spawn(default_blueprint=bp)
     for p, t in zip(pre, trials):
         log_trial(rec, t, p)
     rec.flush()

@@ -34,7 +34,7 @@ def build(fold: str, profile, env_cfg, policy_seed: int, options: PatchMatchOpti
     """The builder the harness calls (``ssr.methods.lookup``): one policy per fold."""
     from ssr.records.demos import DemoError, load_demos
 
-    demos = load_demos(fold, profile.name, profile.eval.n_demos)
+    demos = load_demos(fold, profile.name, profile.eval.n_demos, px=profile.world.heightmap_px)
     if options.demo >= len(demos):   # DemoError: the harness reports it as one line
         raise DemoError(f"method.options.demo={options.demo}: profile {profile.name} has demos 0..{len(demos) - 1}")
     return PatchMatchPolicy(demos[options.demo], options.demo, options.patch_px)

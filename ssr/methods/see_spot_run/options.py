@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Optional
 
+from ssr.core.config import bounded
 from ssr.methods.options import MethodOptions, choice
 
 CCD_REFERENCES = ("demo_action", "test_match")
@@ -19,7 +20,7 @@ class MatchOptions(MethodOptions):
     """How a policy-demo pair is scored (``ssr.methods.see_spot_run.policy.SSRPolicy``)."""
 
     ccd_reference: str = choice("demo_action", CCD_REFERENCES)  # paper; test_match: the original code's
-    smooth_sigma_px: float = 0.0        # > 0: Gaussian smoothing of the distance maps
+    smooth_sigma_px: float = bounded(0.0, 0.0, 32.0)   # > 0: Gaussian smoothing of the distance maps
     cache_dir: Optional[str] = None     # on-disk cache of demo ASEs (not in the fingerprint)
 
 

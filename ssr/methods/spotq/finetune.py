@@ -84,8 +84,14 @@ class FinetuneRecipe:
         if self.steps < self.snapshot_every or self.snapshot_every < 1:
             raise ValueError(f"steps={self.steps} must be >= snapshot_every={self.snapshot_every} >= 1 "
                              "(the kept model is a snapshot)")
-        if self.loss_window < 1 or not 0.0 < self.discount <= 1.0:
-            raise ValueError(f"loss_window={self.loss_window} must be >= 1 and discount={self.discount} in (0, 1]")
+        if not 1 <= self.loss_window <= self.steps:
+            raise ValueError(f"loss_window={self.loss_window}: must be >= 1 and <= steps={self.steps} "
+                             "(a snapshot's mean loss is over that many steps around it)")
+        if not 0.0 < self.discount <= 1.0:
+            raise ValueError(f"discount={self.discount}: must be in (0, 1]")
+        if not 0.0 < self.lr <= 1.0 or not 0.0 <= self.momentum < 1.0 or self.weight_decay < 0:
+            raise ValueError(f"lr={self.lr}, momentum={self.momentum}, weight_decay={self.weight_decay}: need "
+                             "0 < lr <= 1, 0 <= momentum < 1 and weight_decay >= 0")
         for t in self.trial_reward_bases:
             check_task(t)
         self.train = Layers(self.train)

@@ -128,14 +128,16 @@ def load_spotq_file(path: str | Path, make_cmd: str | None = None, expect_world:
 
 
 def load_spotq(task: str, profile_name: str, checkpoint_dir: str | Path | None = None,
-               device: str = "cpu", seed: int = 0) -> SpotQEmbedder:
+               device: str = "cpu", seed: int = 0, world: WorldCfg | None = None) -> SpotQEmbedder:
     """The shipped SPOT-Q model of ``task`` for profile ``profile_name`` and training seed ``seed``.
 
-    Raises CheckpointError naming ``python -m ssr.pretrain task=<task> profile=<profile> seed=<k>``
-    when the file is missing, and refusing a file whose sha256 differs from its sidecar."""
-    profile = load_profile(profile_name)
+    world: the grid the policy will see (default: the named profile's; pass the run's own when its
+    profile overrides heightmap_px or n_rotations). Raises CheckpointError naming
+    ``python -m ssr.pretrain task=<task> profile=<profile> seed=<k>`` when the file is missing, and
+    refusing a file whose sha256 differs from its sidecar or whose grid differs from ``world``."""
+    world = world or load_profile(profile_name).world
     return load_spotq_file(checkpoint_path(task, profile_name, checkpoint_dir, seed),
-                           pretrain_command(task, profile_name, seed), expect_world=profile.world, device=device,
+                           pretrain_command(task, profile_name, seed), expect_world=world, device=device,
                            expect={"kind": "spotq", "task": task, "seed": int(seed), "profile": profile_name})
 
 

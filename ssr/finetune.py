@@ -33,6 +33,7 @@ from ssr.harness.sweeper import (
     check_group_names,
     check_name,
     check_profile,
+    die_with_parent,
     hydra_app,
     nonempty_dirs,
     typed,
@@ -172,6 +173,7 @@ def run_job(cfg: DictConfig | FinetuneJobCfg) -> list[dict]:
     from ssr.methods.spotq.finetune import finetuned_path
     from ssr.records.demos import DemoError
 
+    die_with_parent()
     job = check(cfg) if isinstance(cfg, FinetuneJobCfg) else resolve(cfg)
     recipe = _recipe(job).validate()
     torch.set_num_threads(job_threads(int(job.threads)))

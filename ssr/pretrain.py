@@ -40,6 +40,7 @@ from ssr.harness.sweeper import (
     check_group_names,
     check_name,
     check_profile,
+    die_with_parent,
     hydra_app,
     nonempty_dirs,
     runs_kept,
@@ -125,6 +126,7 @@ def resolve(cfg: DictConfig) -> PretrainJob:
 def run_job(cfg: DictConfig) -> dict:
     """Train (or resume, or find finished) one (task, seed) and print its JSON line; returns the
     shipped checkpoint's sidecar. Raises BadInput or JobFailed (one line each)."""
+    die_with_parent()
     job = resolve(cfg)
     from ssr.core.checkpoints import CheckpointError
     from ssr.harness.claims import exclusive

@@ -37,6 +37,7 @@ from ssr.harness.sweeper import (  # noqa: F401 (re-exported)
     check_profile,
     choices,
     default_choice,
+    die_with_parent,
     group_values,
     hydra_app,
     nonempty_dirs,
@@ -234,6 +235,7 @@ def _named(o) -> list[str]:
 def run_job(cfg: DictConfig) -> dict:
     """One (method, fold, policy_seed): run every pending trial of the range (``ssr.harness.jobs.run``,
     which says what it returns); raises BadInput or JobFailed (one line each)."""
+    die_with_parent()
     job = resolve(cfg)
     from ssr.harness.jobs import run
 

@@ -87,6 +87,7 @@ def run_job(cfg: DictConfig) -> dict:
     """Train (or resume, or find finished) one (fold, seed) and print its JSON line; returns the
     checkpoint's sidecar. Raises BadInput or JobFailed (one line each), KeyboardInterrupt when a
     signal stopped it."""
+    sw.die_with_parent()
     c = resolve(cfg)
     from ssr.harness.claims import exclusive
     from ssr.methods.training import ResumeError

@@ -173,6 +173,51 @@ def test_concurrent_sweeps_with_other_inputs_never_mix_one_cell(tmp_path):
     assert marker["config"] == rows[0]["config"]
 
 
+def _children(pid: int) -> set[int]:
+    out = set()
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out |= {int(c) for c in (task / "children").read_text().split()}
+        except OSError:
+            pass
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+def test_killing_a_joblib_sweep_leaves_no_workers(tmp_path):
+    """Issue 23: kill -9 of the joblib parent left its workers running for good."""
+    import signal
+    import time
+
+    out = tmp_path / "runs"
+    proc = subprocess.Popen([sys.executable, "-m", "ssr.sweep", "method=random", "fold=row,stack", "trials=200",
+                             *SMOKE, f"out={out}", "progress_bar=false", "hydra/launcher=joblib",
+                             "hydra.launcher.n_jobs=2"], cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    workers: set[int] = set()
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(out.rglob("trial_*.mcap")):   # the workers are running jobs
+        time.sleep(0.5)
+    workers = {c for c in _children(proc.pid) if _alive(c)}
+    assert workers, "no worker processes seen"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    deadline = time.time() + 20
+    while time.time() < deadline and any(_alive(w) for w in workers):
+        time.sleep(0.5)
+    left = [w for w in workers if _alive(w)]
+    for w in left:
+        os.kill(w, signal.SIGKILL)
+    assert not left, f"workers {left} outlived their parent"
+
+
 @pytest.mark.slow
 def test_symlinked_tmp_is_refused(tmp_path):
     out = tmp_path / "runs"

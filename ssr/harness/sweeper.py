@@ -117,6 +117,30 @@ def runs_kept(checkpoints: Sequence[Path], resumes: Sequence[Path], t0: float) -
     return f"{sum(done)} of {len(done)} run(s) finished and {saved} more saved their resume state in this run"
 
 
+_WATCHED = False
+
+
+def die_with_parent(poll_s: float = 1.0) -> None:
+    """In a launcher's worker process (joblib's loky: a multiprocessing child), exit as soon as
+    the parent is gone, so killing a sweep leaves no workers running on (issue 23). Each app's
+    job calls it first; in the parent itself (the basic launcher, nohup runs) it does nothing."""
+    import multiprocessing
+    import threading
+
+    global _WATCHED
+    parent = multiprocessing.parent_process()
+    if _WATCHED or parent is None:
+        return
+    _WATCHED = True
+
+    def watch() -> None:
+        while os.getppid() == parent.pid:
+            time.sleep(poll_s)
+        os._exit(1)   # the claims of this worker's trials are stale now and are taken over on resume
+
+    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
+
+
 def hydra_app(app: App, run_job: Callable[[DictConfig], Any]) -> tuple[Callable[[], Any], Callable[[], None]]:
     """An app's two entry points: ``main``, Hydra over ``conf/<app.config_name>.yaml`` calling
     ``run_job(cfg)`` once per job, and ``cli``, the command line (``python -m <app>``, console

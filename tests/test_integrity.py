@@ -396,3 +396,35 @@ def test_ctrl_c_is_held_back_until_pybullet_has_connected():
         assert reached_end and signal.getsignal(signal.SIGINT) is signal.default_int_handler
     finally:
         signal.signal(signal.SIGINT, inherited)
+
+
+# ------------------------------------------------------------------- the folder's own files (issue 23)
+@pytest.mark.parametrize("name", ["index.jsonl", ".lock", ".damaged"])
+def test_a_planted_symlink_in_out_is_refused_in_one_line(tmp_path, name):
+    from ssr.harness import runs
+    from ssr.harness.sweeper import JobFailed
+
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    out = tmp_path / "out"
+    rec = write_record(out)
+    (out / name).symlink_to(outside / ("x" if name != ".damaged" else ""))
+    with pytest.raises(JobFailed, match="symlink"):
+        if name == ".damaged":
+            runs.quarantine(out, rec, "test")
+        else:
+            runs.upsert_row(out, runs.row_of(_summary(), "oracle/row/s0/trial_000.mcap"))
+    assert list(outside.iterdir()) == [] and rec.exists()
+
+
+def test_a_dead_writer_s_index_temporary_is_cleaned(tmp_path):
+    from ssr.harness import runs
+
+    out = tmp_path / "out"
+    write_record(out)
+    dead = out / ".index.jsonl.999999999.tmp"
+    dead.write_text("half")
+    mine = out / f".index.jsonl.{os.getpid()}.abcd1234.tmp"
+    mine.write_text("in flight")
+    assert runs.sync_index(out) is not None
+    assert not dead.exists() and mine.exists() and (out / "index.jsonl").exists()

@@ -61,8 +61,17 @@ def _me() -> dict:
 
 @contextlib.contextmanager
 def folder_lock(out: str | os.PathLike) -> Iterator[None]:
-    """Exclusive ``flock`` on ``OUT/.lock`` (created if needed, never through a symlink)."""
-    fd = os.open(Path(out) / ".lock", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    """Exclusive ``flock`` on ``OUT/.lock`` (created if needed, never through a symlink: a planted
+    one is JobFailed, one line)."""
+    lock = Path(out) / ".lock"
+    try:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    except OSError as e:
+        from ssr.harness.sweeper import JobFailed
+
+        if lock.is_symlink():
+            raise JobFailed(f"{lock} is a symlink; refusing to follow it: remove it and resume") from None
+        raise JobFailed(f"cannot open {lock} ({e.strerror or e}); give an out= you can write") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
         yield

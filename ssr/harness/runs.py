@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Mapping
@@ -69,6 +70,7 @@ def inspect(path: Path, expect: Mapping[str, object], fingerprint: str) -> Recor
 
 def quarantine(out: Path, path: Path, reason: str) -> Path:
     """Move a damaged record to ``OUT/.damaged/<relative path>.<UTC time>-<pid>``; returns it."""
+    refuse_symlink(out / DAMAGED)
     rel = path.relative_to(out)
     dest = out / DAMAGED / rel.parent / f"{rel.name}.{time.strftime('%Y%m%dT%H%M%S', time.gmtime())}-{os.getpid()}"
     dest.parent.mkdir(parents=True, exist_ok=True)
@@ -113,15 +115,41 @@ def _read_index(out: Path) -> tuple[list[dict], int]:
     return rows, bad
 
 
+def refuse_symlink(path: Path) -> None:
+    """JobFailed (one line) when ``path`` (OUT's index, lock or quarantine folder) is a symlink:
+    writing through it would put files outside OUT."""
+    from ssr.harness.sweeper import JobFailed
+
+    if path.is_symlink():
+        raise JobFailed(f"{path} is a symlink (to {os.readlink(path)}); refusing to follow it out of "
+                        f"{path.parent}: remove it and resume")
+
+
+def _clean_temporaries(out: Path) -> None:
+    """Remove ``.index.jsonl.<pid>.<token>.tmp`` files of writers that are gone (killed mid-rewrite);
+    called under the folder lock."""
+    for tmp in out.glob(f".{INDEX}.*.tmp"):
+        pid = tmp.name.split(".")[3] if len(tmp.name.split(".")) > 4 else ""
+        if not pid.isdigit() or not Path(f"/proc/{pid}").exists():
+            tmp.unlink(missing_ok=True)
+
+
 def _write_index(out: Path, rows: Iterable[Mapping]) -> None:
-    tmp = out / f".{INDEX}.{os.getpid()}.tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
+    """Replace the index atomically: a temporary name unique to this writer, created exclusively
+    (never through a symlink), written, fsynced, renamed over the index."""
+    _clean_temporaries(out)
+    tmp = out / f".{INDEX}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
         f.writelines(_line(r) + "\n" for r in rows)
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(tmp, out / INDEX)
 
 
 def upsert_row(out: Path, row: Mapping) -> None:
     """Put one record's row into the index: appended, or replacing that path's old row."""
+    refuse_symlink(out / INDEX)
     with folder_lock(out):
         rows, bad = _read_index(out)
         if bad or any(r["path"] == row["path"] for r in rows):
@@ -137,6 +165,7 @@ def sync_index(out: Path, known: Mapping[str, Mapping] | None = None) -> str | N
     ``known``: {relative path: summary} already read from records; a row that differs from its
     record's summary also makes the index stale. Damaged records are left out (the sweep that
     owns them moves them aside and redoes them)."""
+    refuse_symlink(out / INDEX)
     with folder_lock(out):
         rows, bad = _read_index(out)
         files = {p.relative_to(out).as_posix(): p for p in record_files(out)}

@@ -10,6 +10,7 @@ import socket
 import subprocess
 import sys
 import time
+import types
 from pathlib import Path
 
 import pytest
@@ -519,3 +520,24 @@ def test_missing_checkpoint_or_demos_name_the_command(tmp_path):
     assert errors(proc)[0].startswith("error: spot_q/row/s0: checkpoint ") and len(errors(proc)) == 1
     proc = sweep("method=ssr_ccd", "fold=row", "trials=1", "profile=paper", f"out={tmp_path}", check=False)
     assert proc.returncode == 1 and ("python -m ssr.demos" in proc.stderr or "python -m ssr.pretrain" in proc.stderr)
+
+
+def test_a_full_disk_or_read_only_folder_is_one_line(tmp_path, monkeypatch):
+    """Issue 23: ENOSPC while writing a record gave a traceback (nothing was lost)."""
+    import errno
+
+    from ssr.harness import jobs
+    from ssr.harness.sweeper import JobFailed
+
+    def full(job):
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "x.mcap.tmp"))
+    monkeypatch.setattr(jobs, "_run", full)
+    job = types.SimpleNamespace(out=tmp_path)
+    with pytest.raises(JobFailed, match=r"cannot write in .*No space left on device.*finished trials are kept"):
+        jobs.run(job)
+
+    def bug(job):
+        raise OSError(errno.EBADF, "Bad file descriptor")
+    monkeypatch.setattr(jobs, "_run", bug)
+    with pytest.raises(OSError):   # other OS errors are bugs, with their traceback
+        jobs.run(job)

@@ -16,6 +16,7 @@ trials) in three steps, after the policy is built.
 """
 from __future__ import annotations
 
+import errno
 import json
 import os
 import sys
@@ -168,6 +169,7 @@ def reconcile(job: Job, trials: list[TrialPlan]) -> dict[int, dict]:
 
 
 CELL_INPUTS = ".inputs.json"
+FOLDER_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM)   # one line, not a bug
 
 
 def claim_cell(job: Job, tp: TrialPlan) -> None:
@@ -291,6 +293,11 @@ def run(job: Job) -> dict:
         message = str(e)
     except (CheckpointError, DemoError, RecordError, HookError) as e:
         message = str(e).splitlines()[0]
+    except OSError as e:
+        if e.errno not in FOLDER_ERRNOS:
+            raise
+        message = (f"cannot write in {job.out} ({e.strerror}: {e.filename}); free space or give an out= you can "
+                   "write, then resume: finished trials are kept")
     raise JobFailed(message)
 
 

@@ -1,4 +1,4 @@
-"""Figure 6 (Table 4 as grouped bars) and performance profiles, as PNGs (matplotlib, Agg).
+"""Figure 6 (Table 4 as grouped bars) and performance profiles, as PNG and PDF (matplotlib, Agg).
 
 Figure 6: one panel per (profile, env); one group per registered metric
 (``analysis.metrics.METRICS``: Trials, Efficiency, Progress, Recoveries) with one bar per
@@ -112,7 +112,7 @@ def _draw_panel(ax, rows: pd.DataFrame, colours: dict, env: str) -> None:
 
 def write_figure6(table4: pd.DataFrame, path: Path | str) -> Path:
     """Draw the Table 4 rows (one panel per profile and env) to ``path`` (PNG); return it."""
-    return _save(figure6(table4), Path(path))
+    return _save(figure6(table4), Path(path))[0]
 
 
 def figure6(table4: pd.DataFrame) -> plt.Figure:
@@ -133,7 +133,7 @@ def figure6(table4: pd.DataFrame) -> plt.Figure:
 
 def write_profiles(scores: pd.DataFrame, path: Path | str) -> Path:
     """Performance profiles from run scores (``analysis.summary.run_scores``) to ``path``."""
-    return _save(profiles_figure(scores), Path(path))
+    return _save(profiles_figure(scores), Path(path))[0]
 
 
 def profiles_figure(scores: pd.DataFrame, n_tau: int = 201) -> plt.Figure:
@@ -165,9 +165,20 @@ def profiles_figure(scores: pd.DataFrame, n_tau: int = 201) -> plt.Figure:
     return fig
 
 
-def _save(fig, path: Path) -> Path:
+def write_figures(table4: pd.DataFrame, scores: pd.DataFrame, out: Path) -> list[Path]:
+    """figure6.png, figure6.pdf, profiles.png and profiles.pdf in ``out`` (each figure drawn
+    once); returns the paths."""
+    return (_save(figure6(table4), out / "figure6.png", out / "figure6.pdf")
+            + _save(profiles_figure(scores), out / "profiles.png", out / "profiles.pdf"))
+
+
+def _save(fig, *paths: Path) -> list[Path]:
+    """Save ``fig`` to each path (the format from its suffix), close it; returns the paths. A PDF
+    carries no creation date, so the same tables give the same bytes."""
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    for p in paths:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(p, dpi=120, **({"metadata": {"CreationDate": None}} if p.suffix == ".pdf"
+                                   else {}))
     plt.close(fig)
-    return path
+    return list(paths)

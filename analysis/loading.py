@@ -2,7 +2,14 @@
 
 Sources: a sweep's ``RUNS_DIR`` (its ``index.jsonl`` when fresh, else the ``trial_*.mcap``
 records through ``ssr.records.read_trial_summary``) and external CSV/parquet tables with the
-same columns (e.g. a real robot's log). A sweep's records lie at
+same columns (e.g. a real robot's log).
+
+The folder is verified, not trusted: a fresh index's rows are checked against the summaries of
+the records beside them (about 3 ms a record) and a row that disagrees is replaced by its record's,
+with a warning; an index alone (``results/cpu``: no records) is read as it is. A record whose
+summary names another method, fold, seed, env or trial than its place is skipped with a warning,
+a row is always where its record really is (never the path its summary claims), no index path
+may leave the folder, and cells whose trials carry two ``config`` hashes are flagged. A sweep's records lie at
 ``OUT/<method>/<fold>/s<k>/[<env>/]trial_NNN.mcap`` (policy seed k; ``ssr.records.RunLayout``);
 records made before policy seeds lie at ``OUT/<method>/<fold>[/<env>]/trial_NNN.mcap`` and read as
 seed 0. Folders whose name starts with a dot (``.damaged/``) and files not named exactly
@@ -406,12 +413,28 @@ def load_runs_dir(root: Path | str) -> list[dict]:
     rows, bad_lines, corrupt = [], 0, []
     if index.is_file():
         rows, bad_lines = _read_index(index)
+    escaping = [r for r in rows if not _inside(root, r.get("path"))]
+    rows = [r for r in rows if _inside(root, r.get("path"))]
+    differ: list[str] = []
     if not index.is_file() or not index_is_fresh(root, rows, files):
         if index.is_file():
             print(f"note: {index} is stale (trial files missing from it or newer); "
                   f"rebuilding from {len(files)} MCAP records", file=sys.stderr)
         rows, corrupt = _read_records(root, files)
+    elif files:
+        rows, differ = _verified(root, rows, files)
+    if differ:
+        warn(f"{index}: {len(differ)} row(s) disagree with their records, which were used instead "
+             f"(e.g. {differ[0]}); rebuild it with `python -m ssr.sweep ...` on that out=, or delete it")
+    wrong = [(r, why) for r in rows if (why := misplaced(r))]
+    if wrong:
+        warn(f"{root}: skipped {len(wrong)} record(s) whose summary does not match their place "
+             f"(e.g. {wrong[0][0].get('path')}: {wrong[0][1]}); a record copied or moved by hand?")
+        rows = [r for r in rows if not misplaced(r)]
     skipped = []
+    if escaping:
+        skipped.append(f"{len(escaping)} index row(s) whose path leaves {root} "
+                       f"(e.g. {escaping[0].get('path')})")
     if corrupt:
         eg = ", ".join(corrupt[:3])
         skipped.append(f"{len(corrupt)} corrupt/truncated record(s) ({eg})")
@@ -444,17 +467,90 @@ def _read_records(root: Path, files: Sequence[Path]) -> tuple[list[dict], list[s
         except RecordError:
             corrupt.append(rel)
             continue
-        row.setdefault("path", rel)
+        row["path"] = rel   # where it is, never where its summary says it is
         if "policy_seed" not in row:
             row["policy_seed"] = seed_of_path(rel)
         rows.append(row)
     return rows, corrupt
 
 
+IDENTITY = ("method", "fold", "policy_seed", "env", "trial")
+
+
+def misplaced(row: dict) -> str | None:
+    """Why a record's summary does not belong at its path (``path``, relative to its sweep
+    folder: ``<method>/<fold>/s<k>/[<env>/]trial_NNN.mcap``), or None when it does. A path of the
+    layout before policy seeds is not checked."""
+    try:
+        where = RunLayout.parse(str(row.get("path")))
+    except ValueError:
+        return None
+    want = {"method": where.method, "fold": where.fold, "policy_seed": where.policy_seed, "env": where.env,
+            "trial": where.trial}
+    bad = [f"{k} {row.get(k)!r} (its place says {v!r})" for k, v in want.items() if str(row.get(k)) != str(v)]
+    return ", ".join(bad) or None
+
+
+def _inside(root: Path, rel: object) -> bool:
+    """``rel`` (an index row's path) names a file inside ``root``, with no symlink on the way out."""
+    if not isinstance(rel, str) or not rel:
+        return True   # a row without a path (older indexes) is matched by its key instead
+    p = Path(rel)
+    full = (p if p.is_absolute() else root / p).resolve()
+    return full.is_relative_to(root.resolve())
+
+
+def _verified(root: Path, rows: list[dict], files: Sequence[Path]) -> tuple[list[dict], list[str]]:
+    """The index rows checked against the records beside them: a row that disagrees with its
+    record's summary (a doctored or stale index) is replaced by the record's, and counted."""
+    by_path = {f.relative_to(root).as_posix(): f for f in files}
+    from ssr.records import RecordError, read_trial_summary
+
+    out, differ = [], []
+    for r in rows:
+        f = by_path.get(str(r.get("path")))
+        if f is None:
+            out.append(r)
+            continue
+        try:
+            rec = dict(read_trial_summary(f))
+        except RecordError:
+            out.append(r)
+            continue
+        rec["path"] = r["path"]
+        keys = [k for k in rec if k not in ("wall_s",) and rec.get(k) != r.get(k)]
+        if keys:
+            differ.append(f"{r['path']}: {keys[0]} {r.get(keys[0])!r} in the index, {rec.get(keys[0])!r} in the record")
+            r = {**rec, **({"policy_seed": r["policy_seed"]} if "policy_seed" not in rec else {})}
+        out.append(r)
+    return out, differ
+
+
 def default_runs_dir(cwd: Path | str = ".") -> Path:
     """runs/latest if it exists, else runs/ (relative to ``cwd``)."""
     latest = Path(cwd) / "runs" / "latest"
     return latest if latest.exists() else Path(cwd) / "runs"
+
+
+CELL = ("profile", "method", "fold", "env", "policy_seed")
+
+
+def _warn_mixed_configs(df: pd.DataFrame) -> None:
+    """One warning naming the cells (profile, method, fold, env, policy seed) whose trials were
+    made with more than one config (the rows' ``config``: their inputs' sha256 without the trial;
+    rows made before it existed have none and are not compared)."""
+    if "config" not in df.columns:
+        return
+    have = df[df["config"].notna()]
+    if have.empty:
+        return
+    cols = [c for c in CELL if c in have.columns]
+    counts = have.groupby(cols, dropna=False)["config"].nunique()
+    mixed = counts[counts > 1]
+    if len(mixed):
+        eg = "/".join(str(v) for v in mixed.index[0])
+        warn(f"{len(mixed)} cell(s) hold trials made with different inputs (e.g. {eg}: {int(mixed.iloc[0])} "
+             "configs), so their rates mix two experiments: rerun them into one out= per config")
 
 
 def load_trials(runs_dirs: Iterable[Path | str] = (),
@@ -473,6 +569,7 @@ def load_trials(runs_dirs: Iterable[Path | str] = (),
     frames += [read_trials_file(f, topple_scoring) for f in trials_files]
     if not frames:
         return pd.DataFrame(columns=list(COLUMNS))
+    _warn_mixed_configs(pd.concat(frames, ignore_index=True))
     if len(frames) == 1:
         return frames[0]
     return validate_trials(pd.concat(frames, ignore_index=True), source="all inputs",

@@ -16,12 +16,13 @@ from analysis import paper
 from analysis.loading import validate_trials
 
 _OPS = {">": operator.gt, ">=": operator.ge}
+SIM_ENV = "sim"  # the env the orderings are checked on (the paper's Table 2 is sim only)
 ORDERING_COLUMNS = ("profile", "ordering", "task", "method_a", "relation", "method_b", "seeds",
                     "successes_a", "successes_b", "trials", "holds", "holds_every_seed",
                     "holds_on_mean", "paper_a", "paper_b")
 
 
-def build_orderings(trials: pd.DataFrame, sim_env: str = "sim") -> pd.DataFrame:
+def build_orderings(trials: pd.DataFrame, sim_env: str = SIM_ENV) -> pd.DataFrame:
     """The ORDERING_COLUMNS frame (lists are per seed, in ``seeds`` order)."""
     df = validate_trials(trials)
     df = df[df["env"] == sim_env]

@@ -1,13 +1,16 @@
 """Numeric tables (analysis/tables.py) -> text: markdown, LaTeX, one tidy CSV, JSON.
 
 Shown tables: table2, table4 (results), table4_costs (costs and efficiency; the same Table 4
-rows), table5 and comparisons. markdown and latex show formatted cells with the paper's value
-and the difference beside ours; latex is booktabs with every symbol escaped or spelled as a
-LaTeX macro, so plain pdflatex compiles it. csv is one long table
-(:data:`LONG_COLUMNS`: one value per row, ``policy_seed`` set on per-seed values, ``seed_sd``
-as ``<metric>_seed_sd``) that ``pd.read_csv`` reads. json holds every numeric row of every
-table, the comparisons and the warnings. Every registered metric (``analysis.metrics.METRICS``)
-is a column of the results tables (its cell: :func:`metric_cell`) and rows of the long table.
+rows), table5, comparisons and orderings. markdown shows formatted cells with the paper's value
+and the difference beside ours; latex is the paper-ready layout of analysis/latex.py (one
+``table`` environment per table, parts of each metric in their own columns). csv is one long
+table (:data:`LONG_COLUMNS`: one value per row, ``policy_seed`` set on per-seed values,
+``seed_sd`` as ``<metric>_seed_sd``; the comparisons with method "A vs B"; the orderings with
+method "A > B" and the fields of orderings.json as metrics, the per-seed lists one row per
+seed, booleans as 1/0) that ``pd.read_csv`` reads. json holds every numeric row of every table,
+the comparisons, the orderings and the warnings. Every registered metric
+(``analysis.metrics.METRICS``) is a column of the results tables (its cell: :func:`metric_cell`)
+and rows of the long table.
 """
 from __future__ import annotations
 
@@ -19,7 +22,7 @@ from typing import Callable, Sequence
 import pandas as pd
 
 from analysis import metrics, paper
-from analysis.orderings import display_orderings
+from analysis.orderings import SIM_ENV, display_orderings
 
 EXT = {"markdown": "md", "latex": "tex", "csv": "csv", "json": "json"}
 SHOWN = ("table2", "table4", "table4_costs", "table5", "comparisons", "orderings")
@@ -39,7 +42,10 @@ TITLES = {
 }
 _COST_METRICS = ("train_steps", "annotated_actions") + paper.EFFICIENCY_KEYS
 _CMP_METRICS = ("pairs", "seeds", "success_a", "success_b", "b10", "b01", "p", "p_holm")
-_TEX = {"·": r"$\cdot$", "±": r"$\pm$", "Δ": r"$\Delta$", "–": "--", "—": "---"}
+_ORDER_METRICS = ("holds_every_seed", "holds_on_mean", "paper_a", "paper_b")  # one per row
+_ORDER_SEED_METRICS = ("successes_a", "successes_b", "trials", "holds")  # one per seed
+_TEX = {"·": r"$\cdot$", "±": r"$\pm$", "Δ": r"$\Delta$", "–": "--", "—": "---", "†": r"$^\dagger$",
+        "−": "$-$"}
 
 
 def _finite(v: object) -> bool:
@@ -171,23 +177,10 @@ def records(df: pd.DataFrame) -> list[dict]:
             for r in df.to_dict("records")]
 
 
-def latex(shown: pd.DataFrame) -> str:
-    """A formatted frame as a booktabs tabular that plain pdflatex compiles (ASCII only)."""
-    text = shown.to_latex(index=False, escape=True)
-    for k, v in _TEX.items():
-        text = text.replace(k, v)
-    odd = sorted({c for c in text if ord(c) > 127})
-    if odd:
-        raise ValueError(f"no LaTeX spelling for {odd}; add them to analysis.render._TEX")
-    return text
-
-
-def render(shown: pd.DataFrame, fmt: str) -> str:
-    """One formatted frame as markdown or latex text."""
+def render(shown: pd.DataFrame, fmt: str = "markdown") -> str:
+    """One formatted frame as markdown text (latex: analysis/latex.py lays out the tables)."""
     if shown.empty:
         return "(no rows)\n"
-    if fmt == "latex":
-        return latex(shown)
     return shown.to_markdown(index=False, disable_numparse=True) + "\n"
 
 
@@ -236,11 +229,32 @@ def long_table(tables: dict[str, pd.DataFrame]) -> pd.DataFrame:
         base = dict(table="comparisons", method=f"{r['method_a']} vs {r['method_b']}",
                     fold=r["task"], env=r["env"], profile=r["profile"], policy_seed=None)
         rows += [base | dict(metric=m, value=r[m]) for m in _CMP_METRICS]
+    rows += _long_orderings(tables.get("orderings", pd.DataFrame()))
     out = pd.DataFrame(rows, columns=list(LONG_COLUMNS))
     out["policy_seed"] = out["policy_seed"].astype("Int64")
     for c in ("value", "ci_low", "ci_high", "paper"):
         out[c] = pd.to_numeric(out[c].map(lambda v: math.nan if v is None else v))
     return out
+
+
+def _long_orderings(df: pd.DataFrame) -> list[dict]:
+    """Orderings rows: per (profile, ordering, task) the number of seeds, whether it holds on
+    every seed and on the mean, the paper's two rates; per seed the two success counts, the
+    trials and whether it holds."""
+    out = []
+    for r in df.to_dict("records"):
+        base = dict(table="orderings", method=r["ordering"], fold=r["task"], env=SIM_ENV,
+                    profile=r["profile"], policy_seed=None)
+        out.append(base | dict(metric="seeds", value=len(r["seeds"])))
+        out += [base | dict(metric=m, value=_number(r[m])) for m in _ORDER_METRICS]
+        for i, s in enumerate(r["seeds"]):
+            out += [base | dict(policy_seed=int(s), metric=m, value=_number(r[m][i]))
+                    for m in _ORDER_SEED_METRICS]
+    return out
+
+
+def _number(v: object) -> float | None:
+    return None if v is None else float(v)
 
 
 # --- whole documents -------------------------------------------------------------------------
@@ -253,23 +267,29 @@ def json_document(tables: dict[str, pd.DataFrame], notes: Sequence[str] = ()) ->
     return doc
 
 
-def document(tables: dict[str, pd.DataFrame], fmt: str, notes: Sequence[str] = ()) -> str:
-    """Everything as one text in ``fmt`` (what tables.py prints on stdout)."""
+def document(tables: dict[str, pd.DataFrame], fmt: str, notes: Sequence[str] = (),
+             parts: Sequence[str] | None = None) -> str:
+    """Everything as one text in ``fmt`` (what tables.py prints on stdout); ``parts``: the
+    latex columns (``analysis.latex.PARTS``; None: its default)."""
     if fmt == "json":
         return json.dumps(json_document(tables, notes), allow_nan=False, indent=1) + "\n"
     if fmt == "csv":
         return long_table(tables).to_csv(index=False)
-    mark = "%" if fmt == "latex" else "#"
-    head = "".join(f"{'%' if fmt == 'latex' else '>'} warning: {n}\n\n" for n in notes)
     if fmt == "latex":
-        head = "% Tables for \\usepackage{booktabs}\n" + head
-    parts = [f"{mark} {TITLES[n]}\n{render(shown_frame(tables, n), fmt)}\n" for n in SHOWN
+        from analysis import latex  # it imports this module
+        return latex.document(tables, notes, parts or latex.DEFAULT_PARTS)
+    head = "".join(f"> warning: {n}\n\n" for n in notes)
+    parts = [f"# {TITLES[n]}\n{render(shown_frame(tables, n), fmt)}\n" for n in SHOWN
              if n not in OPTIONAL or not tables.get(n, pd.DataFrame()).empty]
     return head + "".join(parts)
 
 
-def write_files(tables: dict[str, pd.DataFrame], fmt: str, out: Path, text: str) -> list[Path]:
+def write_files(tables: dict[str, pd.DataFrame], fmt: str, out: Path, text: str,
+                parts: Sequence[str] | None = None) -> list[Path]:
     """tables.<ext> (``text``) and, except for csv, one file per table, into ``out``."""
+    if fmt == "latex":
+        from analysis import latex
+        return latex.write_files(tables, out, text, parts or latex.DEFAULT_PARTS)
     paths = [out / f"tables.{EXT[fmt]}"]
     paths[0].write_text(text, encoding="utf-8")
     if fmt == "csv":

@@ -1,7 +1,8 @@
 """Tables 2, 4 and 5 (and Figure 6) from per-trial records, next to the paper's values.
 
     python analysis/tables.py [RUNS_DIR ...] [--trials FILE] [--format markdown|latex|csv|json]
-                              [--out DIR] [--topple-scoring original|project]
+                              [--out DIR] [--topple-scoring original|project] [--compare A,B ...]
+                              [--columns count,rate,interval,paper,diff,sd]
 
 RUNS_DIR defaults to runs/latest if it exists, else runs/. Table 2: per task x method x env;
 Table 4: per method x env, averaged over tasks, split into results and costs; Table 5: SSR-CCD
@@ -9,10 +10,17 @@ on every env other than "sim" ("sim-to-real proxy" for "shifted", "real" otherwi
 table is also keyed by profile. With several policy seeds (training runs) each value is the mean
 over seeds and the intervals resample seeds and then trials (rules in analysis/summary.py).
 Paper values are attached to sim rows (Tables 2, 4) and non-sim rows (Table 5); diff = ours -
-paper; comparing a profile other than "paper" with them prints a warning. Exact McNemar tests
-(Holm-corrected over all of them) compare ssr_ccd with ssr_l2cd and transporter, per task and
-pooled, on trials matched by (profile, task, env, policy_seed, trial); trials without a partner
-are left out of them, with a warning.
+paper; comparing a profile other than "paper" with them prints a warning.
+
+Paired exact tests on success (:func:`paired_comparisons`), per task and pooled, on trials
+matched by (profile, task, env, policy_seed, trial); trials without a partner are left out of
+them, with a warning. The family tested (:func:`comparison_family`): the project's pairs
+(:data:`COMPARISONS`: ssr_ccd vs ssr_l2cd and vs transporter, ssr_ccd_ft vs ssr_ccd) whose two
+methods have trials, then every method that is not built in (:data:`BUILTIN_METHODS`: one fed in
+with --trials or found in the runs folder) as method A against each baseline with trials
+(:data:`BASELINES`: ssr_ccd, ssr_l2cd, transporter, spot_q). ``--compare A,B`` (repeatable)
+tests exactly those pairs instead; a name without trials is a one-line error (exit 2) listing
+the methods that have some. The p-values are Holm-adjusted over every row of the family tested.
 
 Progress is scored by the original's test statistics (--topple-scoring original, the default:
 the maximum reading after the trial's actions; an unstack trial of one action scores 1 and a
@@ -21,7 +29,9 @@ failed unstack trial that read 4 its second-to-last reading) or by the earlier r
 keep the raw values (analysis/loading.py, docs/original_protocol.md).
 
 Output goes to stdout only; --out DIR also writes the tables there (one file per table, and all
-of them in tables.<ext>; csv: one tidy long table), figure6.png and profiles.png.
+of them in tables.<ext>; csv: one tidy long table), figure6.png and profiles.png (and each figure
+as PDF). --format latex writes paper-ready tables (analysis/latex.py); --columns chooses which
+parts of each metric they show.
 """
 from __future__ import annotations
 
@@ -30,11 +40,11 @@ import math
 import sys
 import warnings
 from pathlib import Path
-from typing import Sequence
+from typing import Iterable, Sequence
 
 import pandas as pd
 
-from analysis import metrics, orderings, paper, render, summary
+from analysis import latex, metrics, orderings, paper, render, summary
 from analysis.loading import (
     DEFAULT_SCORING,
     UNKNOWN_PROFILE,
@@ -51,6 +61,10 @@ TASK_ORDER = ("stack", "unstack", "row", "vertical_square", "average")
 ENV_ORDER = ("sim", "shifted", "real")
 PROFILE_ORDER = ("paper", "cpu", "smoke")
 COMPARISONS = (("ssr_ccd", "ssr_l2cd"), ("ssr_ccd", "transporter"), ("ssr_ccd_ft", "ssr_ccd"))
+# The project's own methods; any other method gets paired tests against each of BASELINES.
+BUILTIN_METHODS = frozenset(METHOD_ORDER) | {"ssr_ccd", "ssr_l2cd", "ssr_ccd_ft", "ssr_l2cd_ft",
+                                             "spot_q", "transporter", "oracle", "random"}
+BASELINES = ("ssr_ccd", "ssr_l2cd", "transporter", "spot_q")
 PAIR_KEY = ["profile", "task", "env", "policy_seed", "trial"]
 SIM = "sim"
 SWEEP_HINT = "python -m ssr.sweep method=ssr_ccd fold=all"
@@ -132,17 +146,52 @@ def build_table5(trials: pd.DataFrame, table2: pd.DataFrame | None = None) -> pd
     return _sorted(pd.DataFrame(rows, columns=cols), ["profile", "env", "task"])
 
 
-def paired_comparisons(trials: pd.DataFrame) -> pd.DataFrame:
-    """Paired exact tests, ssr_ccd vs each baseline, per (profile, env, task) and pooled ("all"),
-    Holm-adjusted; pairs are trials with the same (profile, task, env, policy_seed, trial).
+def comparison_family(methods: Iterable[str]) -> list[tuple[str, str]]:
+    """The default (method_a, method_b) pairs among ``methods`` (those with trials): each of
+    COMPARISONS whose two methods are present, then every method not in BUILTIN_METHODS (by
+    name) against each present one of BASELINES, in that order."""
+    present = set(methods)
+    family = [(a, b) for a, b in COMPARISONS if a in present and b in present]
+    return family + [(m, b) for m in sorted(present - BUILTIN_METHODS) for b in BASELINES
+                     if b in present]
 
-    b10: pairs where ssr_ccd succeeded and the baseline failed; b01 the reverse. p is the exact
+
+def parse_compare(specs: Sequence[str], methods: Iterable[str]
+                  ) -> tuple[list[tuple[str, str]], str | None]:
+    """``--compare A,B`` values -> (the pairs in the order given, repeats dropped; None), or
+    ([], a one-line reason) when one is not two different methods that have trials."""
+    present = set(methods)
+    listed = ", ".join(sorted(present, key=lambda v: _rank(pd.Series([v]), METHOD_ORDER)[0]))
+    pairs: list[tuple[str, str]] = []
+    for spec in specs:
+        names = [n.strip() for n in spec.split(",")]
+        if len(names) != 2 or not all(names) or names[0] == names[1]:
+            return [], f"--compare {spec!r}: give two different methods as A,B; methods with trials: {listed}"
+        for n in names:
+            if n not in present:
+                why = "has no trials" if n in BUILTIN_METHODS else "is an unknown method"
+                return [], f"--compare {spec}: {n} {why}; methods with trials: {listed}"
+        if (names[0], names[1]) not in pairs:
+            pairs.append((names[0], names[1]))
+    return pairs, None
+
+
+def paired_comparisons(trials: pd.DataFrame, family: Sequence[tuple[str, str]] | None = None
+                       ) -> pd.DataFrame:
+    """Paired exact tests of each (method_a, method_b) of ``family`` (default
+    :func:`comparison_family` of the methods with trials), per (profile, env, task) and pooled
+    ("all"), Holm-adjusted over all rows; pairs are trials with the same (profile, task, env,
+    policy_seed, trial). One row per (pair, profile, env, task).
+
+    b10: pairs where method_a succeeded and method_b failed; b01 the reverse. p is the exact
     sign-flip test with the scene (task, trial) as the unit (``metrics.clustered_sign_test``):
     the pairs of several policy seeds on one scene are not independent. With one seed this is
     the exact McNemar test.
     """
     trials, rows = validate_trials(trials), []
-    for a, b in COMPARISONS:
+    if family is None:
+        family = comparison_family(trials["method"].unique())
+    for a, b in family:
         A, B = (trials[trials["method"] == m][PAIR_KEY + ["success", "seed"]] for m in (a, b))
         if A.empty or B.empty:
             continue
@@ -151,6 +200,11 @@ def paired_comparisons(trials: pd.DataFrame) -> pd.DataFrame:
                  "with one task?)")
             continue
         pairs = A.merge(B, on=PAIR_KEY, suffixes=("_a", "_b"))
+        if pairs.empty:
+            warn(f"{a} vs {b}: no trials share a {tuple(PAIR_KEY)}, so there is nothing to pair "
+                 f"(profiles {sorted(set(A['profile']))} vs {sorted(set(B['profile']))}, envs "
+                 f"{sorted(set(A['env']))} vs {sorted(set(B['env']))})")
+            continue
         _warn_unpaired(a, b, A, B, pairs)
         if (pairs["seed_a"] != pairs["seed_b"]).any():
             warn(f"{a} vs {b}: {int((pairs['seed_a'] != pairs['seed_b']).sum())} matched trials "
@@ -201,12 +255,15 @@ def profile_warning(tables: dict[str, pd.DataFrame]) -> str | None:
             "paper's settings (profile=paper): the differences include that profile's scale-down")
 
 
-def build_all(trials: pd.DataFrame) -> dict[str, pd.DataFrame]:
-    """All tables and the paired comparisons from per-trial rows."""
+def build_all(trials: pd.DataFrame, family: Sequence[tuple[str, str]] | None = None
+              ) -> dict[str, pd.DataFrame]:
+    """All tables, the paired comparisons of ``family`` (None: the default family) and the
+    paper's orderings, from per-trial rows."""
     trials = validate_trials(trials)
     t2 = build_table2(trials)
     return {"table2": t2, "table4": build_table4(trials), "table5": build_table5(trials, t2),
-            "comparisons": paired_comparisons(trials), "orderings": orderings.build_orderings(trials)}
+            "comparisons": paired_comparisons(trials, family),
+            "orderings": orderings.build_orderings(trials)}
 
 
 def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -215,12 +272,18 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--trials", action="append", default=[], type=Path,
                     help="external per-trial table (.csv or .parquet); repeatable")
     ap.add_argument("--format", choices=list(render.EXT), default="markdown")
-    ap.add_argument("--out", type=Path, help="write the table files, figure6.png and "
-                    "profiles.png into this folder (nothing is written without it)")
+    ap.add_argument("--out", type=Path, help="write the table files, figure6 and profiles (.png "
+                    "and .pdf) into this folder (nothing is written without it)")
     ap.add_argument("--topple-scoring", choices=list(metrics.PROGRESS_SCORING), default=DEFAULT_SCORING,
                     help="how a trial's progress is scored: original (the original's test statistics: "
                     "unstack topples and immediate ends special-cased) or project (a topple keeps the "
                     "progress before the toppling action); default %(default)s")
+    ap.add_argument("--compare", action="append", default=[], metavar="A,B",
+                    help="paired test of method A vs method B instead of the default family; "
+                    "repeatable (Holm-adjusted over the pairs given)")
+    ap.add_argument("--columns", metavar="PARTS", help="--format latex: the parts of each metric "
+                    f"shown, comma-separated, of {','.join(latex.PARTS)} (default "
+                    f"{','.join(latex.DEFAULT_PARTS)})")
     return ap.parse_args(argv)
 
 
@@ -257,31 +320,46 @@ def load_or_explain(dirs: list[Path], trials_files: list[Path], topple_scoring: 
     return trials, 0
 
 
+def _error(msg: str) -> int:
+    print(f"error: {msg}", file=sys.stderr)
+    return 2
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parse(argv)
     dirs = list(args.runs_dirs) or ([] if args.trials else [default_runs_dir()])
     if args.out is not None and (msg := output_dir_error(args.out)):
-        print(f"error: {msg}", file=sys.stderr)
-        return 2
+        return _error(msg)
+    parts = latex.DEFAULT_PARTS
+    if args.columns is not None:
+        if args.format != "latex":
+            return _error(f"--columns chooses the columns of --format latex, not {args.format}")
+        parts, msg = latex.parse_parts(args.columns)
+        if msg:
+            return _error(msg)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", AnalysisWarning)  # warn() already wrote them to stderr
         trials, rc = load_or_explain(dirs, args.trials, args.topple_scoring)
         if trials is None:
             return rc
-        tables = build_all(trials)
+        family, msg = parse_compare(args.compare, trials["method"].unique())
+        if msg:
+            return _error(msg)
+        tables = build_all(trials, family or None)
         note = profile_warning(tables)
         if note:
             warn(note)
-    text = render.document(tables, args.format, [note] if note else [])
+        if args.format == "latex":
+            for msg in latex.width_warnings(tables, parts):
+                warn(msg)
+    text = render.document(tables, args.format, [note] if note else [], parts)
     print(text, end="")
     if args.out is not None:
-        for path in render.write_files(tables, args.format, args.out, text):
+        written = render.write_files(tables, args.format, args.out, text, parts)
+        from analysis.figure import write_figures
+        written += write_figures(tables["table4"], summary.run_scores(trials), args.out)
+        for path in written:
             print(f"wrote {path}", file=sys.stderr)
-        from analysis.figure import write_figure6, write_profiles
-        print(f"wrote {write_figure6(tables['table4'], args.out / 'figure6.png')}",
-              file=sys.stderr)
-        print(f"wrote {write_profiles(summary.run_scores(trials), args.out / 'profiles.png')}",
-              file=sys.stderr)
     return 0
 
 

@@ -139,7 +139,9 @@ def test_latex_is_escaped_and_markdown_renders(tmp_path: Path, capsys) -> None:
     assert rc == 0 and "\\begin{tabular}" in out and "\\toprule" in out
     assert "ssr\\_ccd" in out and re.search(r"(?<!\\)ssr_ccd", out) is None
     assert (tmp_path / "table2.tex").read_text().count("ssr\\_l2cd") == 2
-    assert out.isascii() and "2/3 $\\cdot$ 0.67" in out and "$\\pm$" in out
+    assert out.isascii() and "2/3 & 67 & 24" in out  # k/n, ours and the paper's, in %
+    rc, out, _ = run_main([str(runs), "--format", "latex", "--columns", "rate,interval"], capsys)
+    assert "$\\pm$ 16.7" in out  # progress SE of 4, 4 and 2 of 4, in %
     rc, out, _ = run_main([str(runs), "--out", str(tmp_path)], capsys)
     assert rc == 0 and "| stack" in out and "2/3 · 0.67 [0.21, 0.94]" in out
     assert "–" in out  # unstack recoveries
@@ -217,14 +219,17 @@ def test_index_freshness(tmp_path, monkeypatch) -> None:
     monkeypatch.setitem(sys.modules, "ssr.records", fake_record_module(calls))
     rows = make_records(tmp_path)
     index = write_index(tmp_path, rows)  # rows without "path": matched by (method, fold, trial)
-    assert len(loading.load_runs_dir(tmp_path)) == 2 and calls == []
+    assert len(loading.load_runs_dir(tmp_path)) == 2
+    calls.clear()
     write_index(tmp_path, [dict(rows[0], path="ssr_ccd/stack/trial_000.mcap")])
     assert len(loading.load_runs_dir(tmp_path)) == 2  # trial_001 missing from the index: rebuilt
     assert calls == ["trial_000.mcap", "trial_001.mcap"]
     calls.clear()
     write_index(tmp_path, [dict(r, path=f"ssr_ccd/stack/trial_{i:03d}.mcap")
                            for i, r in enumerate(rows)])
-    assert len(loading.load_runs_dir(tmp_path)) == 2 and calls == []
+    # fresh: its rows are used, each checked against its record's summary (tests/test_loading_trust.py)
+    assert len(loading.load_runs_dir(tmp_path)) == 2 and calls == ["trial_000.mcap", "trial_001.mcap"]
+    calls.clear()
     past = index.stat().st_mtime - 10
     os.utime(index, (past, past))  # a record newer than the index: stale
     loading.load_runs_dir(tmp_path)
@@ -453,7 +458,7 @@ def test_csv_is_one_tidy_table_that_round_trips_through_pandas(tmp_path, capsys)
     assert rc == 0
     df = pd.read_csv(StringIO(out))
     assert tuple(df.columns) == render.LONG_COLUMNS
-    assert set(df["table"]) == {"table2", "table4", "table4_costs", "comparisons"}
+    assert set(df["table"]) == {"table2", "table4", "table4_costs", "comparisons", "orderings"}
     rc, js, _ = run_main([str(runs), "--format", "json"], capsys)
     doc = json.loads(js)
     t4 = {r["method"]: r for r in doc["table4"]}
@@ -475,7 +480,8 @@ def test_csv_is_one_tidy_table_that_round_trips_through_pandas(tmp_path, capsys)
     assert len(p) == 1 and 0 < p.value.iloc[0] <= 1
     (tmp_path / "out").mkdir()
     run_main([str(runs), "--format", "csv", "--out", str(tmp_path / "out")], capsys)
-    assert sorted(os.listdir(tmp_path / "out")) == ["figure6.png", "profiles.png", "tables.csv"]
+    assert sorted(os.listdir(tmp_path / "out")) == ["figure6.pdf", "figure6.png", "profiles.pdf",
+                                                    "profiles.png", "tables.csv"]
     assert (tmp_path / "out" / "tables.csv").read_text() == out
 
 
@@ -541,11 +547,12 @@ def test_latex_compiles_with_plain_pdflatex(tmp_path, capsys) -> None:
     assert rc == 0 and "warning: profile smoke" in out  # a comment line in the LaTeX
     doc = tmp_path / "doc.tex"
     doc.write_text("\\documentclass{article}\n\\usepackage{booktabs}\n\\begin{document}\n"
-                   "\\tiny\n" + out + "\\end{document}\n")
+                   + out + "\\end{document}\n")
     proc = subprocess.run(engine + [doc.name], cwd=tmp_path, capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0, proc.stdout[-2000:]
     assert (tmp_path / "doc.pdf").stat().st_size > 1000
+    assert "Overfull \\hbox" not in (tmp_path / "doc.log").read_text(errors="replace")
 
 
 def test_bad_out_and_binary_csv_give_one_line(tmp_path, capsys) -> None:
@@ -647,7 +654,7 @@ def test_committed_cpu_results_still_build(tmp_path, capsys) -> None:
                 assert ours[key(r)][m] == pytest.approx(r[m], abs=1e-12), (name, key(r), m)
     assert sorted(os.listdir(tmp_path)) == sorted(
         ["tables.json", "table2.json", "table4.json", "table5.json", "comparisons.json", "orderings.json",
-         "figure6.png", "profiles.png"])
+         "figure6.png", "profiles.png", "figure6.pdf", "profiles.pdf"])
 
 
 def test_tie_rate_pools_tied_over_pair_decisions():

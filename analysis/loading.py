@@ -114,7 +114,8 @@ def _as_int(s: pd.Series, col: str, source: str, lo: int | None = None,
         ok = pd.Series(True, index=s.index)  # exact: large seeds must not pass through float
     else:
         num = num.astype(float)
-        ok = num.notna() & (num == np.floor(num))
+        # finite and exact in a float (|v| <= 2**53): inf or 1e30 would not survive the cast to int64
+        ok = num.notna() & np.isfinite(num) & (num == np.floor(num)) & (num.abs() <= 2.0 ** 53)
     if lo is not None:
         ok &= num >= lo
     if hi is not None:

@@ -99,3 +99,19 @@ def test_a_cell_of_two_configs_is_flagged(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_trials([tmp_path])
+
+
+@pytest.mark.parametrize("col, value", [("trial", "inf"), ("seed", "1e30"), ("seed", "-inf")])
+def test_a_non_finite_or_huge_integer_in_a_trials_file_is_named(tmp_path, col, value):
+    """Issue 23: trial=inf gave a pandas traceback and seed=1e30 was cast silently."""
+    import pandas as pd
+
+    from analysis.loading import TrialDataError, read_trials_file
+
+    row = {k: v for k, v in _summary("mine", "row", 0, True).items() if k != "config"}
+    row["progress_seq"] = json.dumps(row["progress_seq"])
+    df = pd.DataFrame([row]).astype({col: object})
+    df.loc[0, col] = value
+    df.to_csv(tmp_path / "mine.csv", index=False)
+    with pytest.raises(TrialDataError, match=rf"column '{col}' has 1 bad value\(s\).*expected integers"):
+        read_trials_file(tmp_path / "mine.csv")

@@ -55,6 +55,7 @@ from analysis.loading import (
     validate_trials,
     warn,
 )
+from ssr.core.config import TASKS
 
 METHOD_ORDER = paper.METHOD_ORDER
 TASK_ORDER = ("stack", "unstack", "row", "vertical_square", "average")
@@ -239,6 +240,21 @@ def _warn_unpaired(a: str, b: str, A: pd.DataFrame, B: pd.DataFrame, pairs: pd.D
              "test (different policy seeds or trial ranges)")
 
 
+def coverage_warning(trials: pd.DataFrame) -> str | None:
+    """A note when Table 4 averages fewer than the paper's four tasks for some method (sim env):
+    such an average cannot be compared with the paper's."""
+    sim = trials[trials["env"] == SIM]
+    if sim.empty:
+        return None
+    tasks = sim.groupby("method")["task"].nunique()
+    short = tasks[tasks < len(TASKS)]
+    if short.empty:
+        return None
+    shown = ", ".join(f"{m} ({int(n)})" for m, n in short.items())
+    return (f"Table 4 averages fewer than {len(TASKS)} tasks for {shown}; those averages cannot be "
+            "compared with the paper's four-task average (run fold=all)")
+
+
 def profile_warning(tables: dict[str, pd.DataFrame]) -> str | None:
     """One line when rows of a recorded profile other than "paper" sit next to paper values."""
     names = set()
@@ -349,10 +365,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         note = profile_warning(tables)
         if note:
             warn(note)
+        coverage = coverage_warning(trials)
+        if coverage:
+            warn(coverage)
         if args.format == "latex":
             for msg in latex.width_warnings(tables, parts):
                 warn(msg)
-    text = render.document(tables, args.format, [note] if note else [], parts)
+    text = render.document(tables, args.format, [n for n in (note, coverage) if n], parts)
     print(text, end="")
     if args.out is not None:
         written = render.write_files(tables, args.format, args.out, text, parts)

@@ -122,3 +122,17 @@ def test_orderings_are_rows_of_the_tidy_csv(tmp_path, capsys) -> None:
     rc, js, _ = run_main([str(tmp_path / "runs"), "--format", "json"], capsys)
     (row,) = json.loads(js)["orderings"]
     assert row["successes_a"] == [3, 1] and row["holds"] == [True, False]
+
+
+def test_table4_of_fewer_than_four_folds_says_it_cannot_be_compared():
+    import json
+
+    import pandas as pd
+
+    from analysis.tables import coverage_warning
+    from conftest import REPO
+
+    rows = pd.DataFrame([json.loads(x) for x in (REPO / "results" / "cpu" / "index.jsonl").read_text().splitlines()])
+    assert coverage_warning(rows) is None
+    note = coverage_warning(rows[rows["fold"].isin(["row", "stack"])])
+    assert "Table 4 averages fewer than 4 tasks for oracle (2)" in note and "cannot be compared" in note

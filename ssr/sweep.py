@@ -273,7 +273,11 @@ def summary_table(results: Sequence[dict]) -> str:
     table = [[row] + [c.get(f, "") for f in folds] for row, c in cells.items()]
     outs = sorted({r["out"] for r in results})
     title = f"successes / complete trials [95% Wilson interval] in {', '.join(outs)}"
-    return title + "\n" + tabulate(table, headers=["method"] + folds, tablefmt="simple")
+    ran = sum(r.get("ran", 0) for r in results)
+    busy = sum(r.get("wall_s", 0.0) for r in results)
+    tail = (f"{ran} trial(s) run in {len(results)} job(s), {busy:.0f} s of job time. Next: python analysis/tables.py "
+            f"{outs[0]} (the tables), or python analysis/report.py {outs[0]} --out {outs[0]}/report (every trial)")
+    return title + "\n" + tabulate(table, headers=["method"] + folds, tablefmt="simple") + "\n" + tail
 
 
 def _interrupted(jobs: Sequence[Job], t0: float) -> str:

@@ -67,6 +67,8 @@ def test_smoke_sweep_writes_valid_records_and_resumes(tmp_path):
     cell = r"[0-2]/2 \[[01]\.\d\d, [01]\.\d\d\]"
     assert table[1].split() == ["method", "row", "unstack"]
     assert re.fullmatch(f"oracle +{cell} +{cell}", table[3].rstrip())
+    closing = rf"8 trial\(s\) run in 4 job\(s\), \d+ s of job time\. Next: python analysis/tables.py {out} .*"
+    assert re.fullmatch(closing, table[-1])
     assert "argv[0]" not in proc.stdout + proc.stderr and "pybullet build time" not in proc.stdout + proc.stderr
 
     # a killed sweep: one trial's file never got its final name; the index lacks it

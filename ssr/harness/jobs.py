@@ -20,6 +20,7 @@ import errno
 import json
 import os
 import sys
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -287,8 +288,9 @@ def run(job: Job) -> dict:
     from ssr.records import RecordError
     from ssr.records.demos import DemoError
 
+    t0 = time.monotonic()
     try:
-        return _run(job)
+        return {**_run(job), "wall_s": round(time.monotonic() - t0, 1)}
     except JobFailed as e:
         message = str(e)
     except (CheckpointError, DemoError, RecordError, HookError) as e:

@@ -222,6 +222,22 @@ def test_killing_a_joblib_sweep_leaves_no_workers(tmp_path):
 
 
 @pytest.mark.slow
+def test_an_interrupted_overwrite_changed_is_flagged_and_stops_a_plain_resume(tmp_path):
+    """Issue 23 CF5: overwrite=changed killed part-way left half the cell at each config, and the
+    tables reported all of it without a warning. (The kill is played by a range that ends early.)"""
+    out = tmp_path / "runs"
+    base = ("method=random", "fold=row", *SMOKE, f"out={out}")
+    sweep(*base, "trials=4")
+    sweep(*base, "trials=2", "profile.world.friction=0.7", "overwrite=changed")    # 2 of 4 redone
+    rows = index_rows(out)
+    assert len(rows) == 4 and len({r["config"] for r in rows}) == 2
+    tables = run_cli("analysis/tables.py", out, "--format", "json")
+    assert tables.returncode == 0 and "1 cell(s) hold trials made with different inputs" in tables.stderr
+    proc = sweep(*base, "trials=4", "profile.world.friction=0.7", check=False)      # the resume, without overwrite
+    assert proc.returncode == 1 and "2 of 4 trials" in proc.stderr and "made with other inputs" in proc.stderr
+
+
+@pytest.mark.slow
 def test_symlinked_tmp_is_refused(tmp_path):
     out = tmp_path / "runs"
     target = tmp_path / "precious.txt"

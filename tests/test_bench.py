@@ -1,4 +1,4 @@
-"""The benchmark scripts run and print the figures the README quotes (values are not timed here)."""
+"""The benchmark scripts run and print the figures docs/measurements.md quotes (values are not timed here)."""
 
 import pytest
 

@@ -204,7 +204,7 @@ def test_select_filters_runs(runs):
 
 
 def test_cli_save_matching_trials(runs, tmp_path, capsys):
-    out = tmp_path / "f.rrd"
+    out = tmp_path / "new" / "folder" / "f.rrd"   # made if missing, as --video does
     assert view.main([str(runs), "--method", "ssr_ccd", "--fold", "row", "--failed", "--save", str(out)]) == 0
     roots = {"/".join(e.split("/")[:4]) for e in chunks_by_entity(out) if e.startswith("/ssr")}
     assert roots == {"/ssr_ccd/row/trial_000"}
@@ -222,6 +222,78 @@ def test_cli_bad_input_one_line_no_rrd(runs, tmp_path, capsys, case):
             "no_match": "none of the 4 trial records", "empty_dir": "no trial records"}[case]
     assert len(err) == 1 and err[0].startswith("ssr.view: ") and want in err[0]
     assert not out.exists()
+
+
+def test_no_match_says_what_was_asked_and_why(runs):
+    """The README's old example: the committed example records are both successes."""
+    with pytest.raises(view.ViewError) as e:
+        view.select([Path(__file__).resolve().parent.parent / "results/cpu"], method="ssr_ccd", fold="row", failed=True)
+    assert str(e.value).endswith(" match --method ssr_ccd --fold row --failed "
+                                 "(without --failed: 1 match, all successes)")
+    with pytest.raises(view.ViewError) as e:
+        view.select([runs], method="ssr_ccd", fold="stack", failed=False)
+    assert str(e.value) == (f"none of the 4 trial records under {runs} match --method ssr_ccd --fold stack --succeeded "
+                            "(without --succeeded: 1 match, all failed or unfinished)")
+    with pytest.raises(view.ViewError) as e:
+        view.select([runs], method="transporter")
+    assert str(e.value) == f"none of the 4 trial records under {runs} match --method transporter"
+
+
+# ------------------------------------------------------------------------------ the viewer
+
+
+def _fake_exe(path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("#!/bin/sh\n")
+    path.chmod(0o755)
+    return path
+
+
+def test_viewer_is_found_beside_the_interpreter_without_path(tmp_path, monkeypatch):
+    """``.venv/bin/python -m ssr.view`` without an activated venv: .venv/bin/rerun, not PATH's."""
+    rerun = _fake_exe(tmp_path / "venv/bin/rerun")
+    _fake_exe(tmp_path / "elsewhere/rerun")
+    monkeypatch.setattr(view.sys, "executable", str(tmp_path / "venv/bin/python"))
+    monkeypatch.setenv("PATH", str(tmp_path / "elsewhere"))
+    assert view.viewer_executable() == str(rerun)
+    rerun.unlink()
+    assert view.viewer_executable() == str(tmp_path / "elsewhere/rerun")        # then PATH
+
+
+def test_this_venv_viewer_is_found_with_an_empty_path(monkeypatch):
+    beside = Path(view.sys.executable).parent / "rerun"
+    if not beside.exists():
+        pytest.skip(f"no rerun beside {view.sys.executable}")
+    monkeypatch.setenv("PATH", "")
+    assert view.viewer_executable() == str(beside)
+
+
+def _no_spawn(*a, **k):
+    raise AssertionError("no viewer may be spawned here")
+
+
+def test_no_viewer_is_one_line(runs, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(view.sys, "executable", str(tmp_path / "bare/python"))
+    monkeypatch.setenv("PATH", str(tmp_path / "nothing"))
+    monkeypatch.setitem(view.sys.modules, "rerun_cli", None)     # import rerun_cli raises ImportError
+    monkeypatch.setattr(view.rr, "spawn", _no_spawn)
+    assert view.viewer_executable() is None
+    assert view.main([str(runs / "ssr_ccd/row/trial_000.mcap")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("ssr.view: no Rerun viewer found")
+    assert "pip install rerun-sdk==" in err[0]
+
+
+def test_no_display_is_one_line(runs, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(view, "viewer_executable", lambda: str(_fake_exe(tmp_path / "bin/rerun")))
+    monkeypatch.setattr(view.sys, "platform", "linux")
+    for k in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setattr(view, "_listening", lambda port: False)
+    monkeypatch.setattr(view.rr, "spawn", _no_spawn)
+    assert view.main([str(runs / "ssr_ccd/row/trial_000.mcap")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("ssr.view: no display") and "--save OUT.rrd" in err[0]
 
 
 # ------------------------------------------------------------------------------ live

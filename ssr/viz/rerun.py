@@ -7,9 +7,10 @@ PATH: trial ``.mcap`` records or folders searched recursively for them (a sweep'
 out as :class:`ssr.records.RunLayout` says, or any folder of records). The filters keep the
 matching trials (``--seed``: the policy seed, from a ``s<k>`` folder or a ``policy_seed`` field;
 ``--failed``: not successful, unfinished trials included). Without
-``--save``/``--video`` a viewer is spawned; ``--save`` writes an .rrd headless; ``--video`` writes
+``--save``/``--video`` a viewer is spawned (:func:`viewer_executable`: the ``rerun`` beside the
+interpreter, else PATH's); ``--save`` writes an .rrd headless; ``--video`` writes
 an mp4 per trial and ``--png`` one step's frame of one trial (:mod:`ssr.viz.video`). A missing path,
-a non-MCAP file or no match is one line on stderr and exit status 2.
+a non-MCAP file, no match, no viewer installed or no display is one line on stderr and exit status 2.
 
 Each trial is logged under ``P = /<method>/<fold>[/<env>][/s<k>]/trial_NNN`` on the sequence
 timeline ``step`` (image coordinates, see :mod:`ssr.viz.fig5`):
@@ -426,6 +427,7 @@ def convert(paths: Sequence[str | Path], rrd_path: str | Path) -> Path:
     """Write the trials in ``paths`` (files or folders) to ``rrd_path`` with the blueprint,
     headless. Nothing is written when a path is bad (ViewError). Returns the path."""
     trials, pre, bp = _prepare(paths)
+    Path(rrd_path).parent.mkdir(parents=True, exist_ok=True)   # --save runs/x.rrd on a fresh clone: no runs/ yet
     rec = rr.RecordingStream(APP_ID)
     rec.save(rrd_path, default_blueprint=bp)
     try:

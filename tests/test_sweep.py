@@ -559,3 +559,23 @@ def test_a_full_disk_or_read_only_folder_is_one_line(tmp_path, monkeypatch):
     monkeypatch.setattr(jobs, "_run", bug)
     with pytest.raises(OSError):   # other OS errors are bugs, with their traceback
         jobs.run(job)
+
+
+@pytest.mark.slow
+def test_a_log_gets_no_progress_bar_escapes_and_a_resume_no_empty_bar(tmp_path):
+    out = tmp_path / "runs"
+    for _ in range(2):   # the second run has nothing to do
+        proc = sweep("method=random", "fold=row", "trials=1", *SMOKE, f"out={out}")
+        assert "\r" not in proc.stderr and "\x1b[" not in proc.stderr and "trial/s" not in proc.stderr
+    assert "nothing to do" in proc.stderr
+
+
+def test_a_live_view_that_cannot_start_is_one_line(monkeypatch, tmp_path):
+    from ssr.harness import hooks
+    from ssr.viz.rerun import ViewError
+
+    def no_display(path):
+        raise ViewError("no display: run with view= left out, or save an .rrd with python -m ssr.view --save")
+    monkeypatch.setattr(hooks, "_hook", lambda *a: no_display)
+    with pytest.raises(hooks.HookError, match="view=live: no display"):
+        hooks.stream(tmp_path / "trial_000.mcap")

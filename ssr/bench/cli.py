@@ -58,7 +58,7 @@ def bench_world(profile_name: str = "cpu", trials: int = 50, seed: int = 0) -> d
         world = BlockWorld(task, profile)
         wins, acts = [], []
         variants = TASK_SPECS[task].variants
-        for k in tqdm(range(trials), desc=f"oracle {task}", leave=False):
+        for k in tqdm(range(trials), desc=f"oracle {task}", leave=False, disable=None):
             obs = world.reset(seed + k)
             oracle = Oracle(world, variants[k % len(variants)], seed + k)
             t0, c0 = time.perf_counter(), time.process_time()

@@ -38,7 +38,7 @@ def bench_topple(profile_name: str = "cpu", towers: int = 5) -> dict:
     cells: dict[str, dict[str, list]] = {}
     jobs = [(t, d, axis, e) for t in range(towers) for d in OFFSETS_M for axis in ("across", "along")
             for e in YAW_ERRORS_DEG if not (d == 0.0 and axis == "along")]
-    for t, d, axis, err in tqdm(jobs, desc="topple", unit="grasp", leave=False):
+    for t, d, axis, err in tqdm(jobs, desc="topple", unit="grasp", leave=False, disable=None):
         world.reset(profile.eval.seed_base + 2000 + t)          # the unstack fold's test scenes
         before = world.block_poses()
         top = int(np.argmax(before[:, 2]))

@@ -70,4 +70,13 @@ def write_video(mcap: Path, spec: str) -> Path:
 
 
 def stream(mcap: Path) -> None:
-    _hook(*VIEW_HOOK, "view=live")(mcap)
+    """Stream one finished record to the live viewer; a viewer that cannot start is HookError
+    (one line: the job fails, its records are kept)."""
+    try:
+        _hook(*VIEW_HOOK, "view=live")(mcap)
+    except HookError:
+        raise
+    except Exception as e:   # the viewer's own error (ssr.viz.rerun.ViewError: no viewer, no display)
+        if type(e).__name__ != "ViewError":
+            raise
+        raise HookError(f"view=live: {e}") from None

@@ -227,8 +227,9 @@ def execute(job: Job, policy: Policy, trials: list[TrialPlan], done: dict[int, d
     resolved = {"method": method, "policy_seed": job.policy_seed,
                 "profile": asdict(job.profile), "env": asdict(job.env), "fold": job.fold}
     wins = sum(bool(s["success"]) for s in done.values())
-    bar = tqdm(pending, desc=job.label, unit="trial", disable=not job.progress_bar, position=bar_position(),
-               dynamic_ncols=True)
+    # disable=None: a bar only on a terminal (no escape codes in logs); none for a job with nothing to do
+    bar = tqdm(pending, desc=job.label, unit="trial", disable=None if job.progress_bar and pending else True,
+               position=bar_position(), dynamic_ncols=True)
     busy_by = set()
     for tp in bar:
         claim = try_claim(tp.path, job.out)

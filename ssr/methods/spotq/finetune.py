@@ -296,7 +296,8 @@ def finetune(net: QNetwork, demos: Sequence, finals: Sequence[tuple | None], fol
     losses, samples, snapshots, pending = [], [], [], {}
     best: tuple[int, float, dict] | None = None
     t0 = time.monotonic()
-    for i in tqdm(range(recipe.steps), desc=f"finetune {base} on {fold}", unit="step", disable=not progress_bar):
+    for i in tqdm(range(recipe.steps), desc=f"finetune {base} on {fold}", unit="step",
+                  disable=None if progress_bar else True):
         n, pair, k = int(rng.integers(len(demos))), int(rng.integers(PAIRS)), int(rng.integers(2))
         t = trans[n][2 * pair + k]
         y = step_label(t, use_trial, q_fn, recipe.discount, dilation, px)

@@ -270,7 +270,8 @@ class SpotQTrainer(TrainingRun):
             self._obs = self._start_trial(world)
             self._q = self.net.q_maps(self._obs.color, self._obs.depth, self._obs.primitive).cpu()
             self._bar = tqdm(total=self.cfg.train_actions, initial=self.c.actions, unit="act", dynamic_ncols=True,
-                             desc=f"spotq {self.task}", disable=not self.progress_bar, position=self.bar_position)
+                             desc=f"spotq {self.task}", position=self.bar_position,
+                             disable=None if self.progress_bar else True)   # None: only on a terminal
             with self._bar:
                 self.loop(self._bar)
             self._close_trial(partial=True)

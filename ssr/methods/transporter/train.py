@@ -197,8 +197,8 @@ class TransporterRun(TrainingRun):
         """Train to ``steps``; False when stopped early. The resume state is saved at the end either way."""
         self.model.train()
         self._t0 = time.monotonic()
-        self._bar = tqdm(total=self.steps, initial=self.step, desc="transporter", disable=not self.progress,
-                         dynamic_ncols=True)
+        self._bar = tqdm(total=self.steps, initial=self.step, desc="transporter", dynamic_ncols=True,
+                         disable=None if self.progress else True)   # None: only on a terminal
         try:
             finished = self.loop(self._bar, stop)
         finally:

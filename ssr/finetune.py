@@ -26,19 +26,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig
 
 from ssr.core.config import TASKS, Profile
-from ssr.harness.sweeper import (
-    App,
-    BadInput,
-    JobFailed,
-    check_group_names,
-    check_name,
-    check_profile,
-    die_with_parent,
-    hydra_app,
-    nonempty_dirs,
-    typed,
-    writable_dir,
-)
+from ssr.harness import sweeper as sw
 from ssr.methods.spotq.finetune import FinetuneRecipe
 
 
@@ -127,28 +115,28 @@ DEVICES = ("cpu", "cuda")
 
 
 def check(job: FinetuneJobCfg) -> FinetuneJobCfg:
-    """The checks of one (fold, seed) job; BadInput names what is wrong."""
-    check_name("fold", job.fold, TASKS, "python -m ssr.finetune")
-    check_profile(job.profile)
+    """The checks of one (fold, seed) job; sw.BadInput names what is wrong."""
+    sw.check_name("fold", job.fold, TASKS, "python -m ssr.finetune")
+    sw.check_profile(job.profile)
     try:
         _recipe(job).validate()
     except ValueError as e:
-        raise BadInput(str(e)) from None
+        raise sw.BadInput(str(e)) from None
     if job.seed < 0:
-        raise BadInput(f"seed={job.seed}: training seeds are >= 0")
+        raise sw.BadInput(f"seed={job.seed}: training seeds are >= 0")
     if job.threads < 0:
-        raise BadInput(f"threads={job.threads}: give 1 or more torch threads per job, or 0 for auto")
+        raise sw.BadInput(f"threads={job.threads}: give 1 or more torch threads per job, or 0 for auto")
     if job.device not in DEVICES and not job.device.startswith("cuda:"):
-        raise BadInput(f"device={job.device!r}; valid: {', '.join(DEVICES)}, cuda:N")
-    nonempty_dirs(job, "checkpoint_dir", "demo_dir", "out")
-    writable_dir(_out_dir(job), "out" if job.out else "checkpoint_dir", "the fine-tuned checkpoints")
+        raise sw.BadInput(f"device={job.device!r}; valid: {', '.join(DEVICES)}, cuda:N")
+    sw.nonempty_dirs(job, "checkpoint_dir", "demo_dir", "out")
+    sw.writable_dir(_out_dir(job), "out" if job.out else "checkpoint_dir", "the fine-tuned checkpoints")
     return job
 
 
 def resolve(cfg: DictConfig) -> FinetuneJobCfg:
-    """One composed job config, typed (FinetuneJobCfg) and checked; BadInput names what is wrong."""
-    check_group_names(cfg, "profile")
-    return check(typed(cfg, FinetuneJobCfg, "python -m ssr.finetune"))
+    """One composed job config, sw.typed (FinetuneJobCfg) and checked; sw.BadInput names what is wrong."""
+    sw.check_group_names(cfg, "profile")
+    return check(sw.typed(cfg, FinetuneJobCfg, "python -m ssr.finetune"))
 
 
 def _recipe(job: FinetuneJobCfg) -> FinetuneRecipe:
@@ -163,7 +151,7 @@ def _out_dir(job: FinetuneJobCfg) -> Path:
 
 def run_job(cfg: DictConfig | FinetuneJobCfg) -> list[dict]:
     """One (fold, seed): fine-tune the fold's three base policies; returns their sidecars. Raises
-    BadInput or JobFailed (a missing base checkpoint or demo), one line each."""
+    sw.BadInput or sw.JobFailed (a missing base checkpoint or demo), one line each."""
     import torch
 
     from ssr.core.checkpoints import REPO, CheckpointError
@@ -173,7 +161,7 @@ def run_job(cfg: DictConfig | FinetuneJobCfg) -> list[dict]:
     from ssr.methods.spotq.finetune import finetuned_path
     from ssr.records.demos import DemoError
 
-    die_with_parent()
+    sw.die_with_parent()
     job = check(cfg) if isinstance(cfg, FinetuneJobCfg) else resolve(cfg)
     recipe = _recipe(job).validate()
     torch.set_num_threads(job_threads(int(job.threads)))
@@ -186,7 +174,7 @@ def run_job(cfg: DictConfig | FinetuneJobCfg) -> list[dict]:
                 meta = finetune_base(base, job.fold, job.profile, job.seed, recipe, ckpt, _out_dir(job), demos,
                                      job.device, job.force, job.progress_bar and sys.stderr.isatty())
         except (CheckpointError, DemoError) as e:
-            raise JobFailed(f"cannot fine-tune {base} on {job.fold}: {e}") from None
+            raise sw.JobFailed(f"cannot fine-tune {base} on {job.fold}: {e}") from None
         print(json.dumps({k: meta.get(k) for k in ("task", "fold", "seed", "train", "steps", "kept_step", "kept_loss",
                                                    "wall_time_s", "sha256")}), flush=True)
         metas.append(meta)
@@ -208,11 +196,11 @@ def _interrupted(jobs: Sequence[FinetuneJobCfg], t0: float) -> str:
             "(the base policy in flight is redone)")
 
 
-APP = App(prog="python -m ssr.finetune", config_name="finetune", groups=("fold", "profile"),
+APP = sw.App(prog="python -m ssr.finetune", config_name="finetune", groups=("fold", "profile"),
           expands=("fold",), check=resolve, label=_label, summary=lambda results: None, interrupted=_interrupted)
 
 
-main, cli = hydra_app(APP, run_job)   # python -m ssr.finetune
+main, cli = sw.hydra_app(APP, run_job)   # python -m ssr.finetune
 
 
 if __name__ == "__main__":

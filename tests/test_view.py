@@ -104,15 +104,23 @@ def test_fig5_entities_and_arrow_endpoints(tmp_path):
     assert {f"{P}/fig5/{k}" for k in ("demo/image", "live", "live/image", "a_d", "a_l", "match", "rematch", "ccd",
                                       "caption", "frame")} <= fig
     assert column(ents[f"{P}/fig5/live"], "Transform3D:translation")[0] == [[18.0, 0.0, 0.0]]
-    origins = column(ents[f"{P}/fig5/match"], "Arrows2D:origins")
-    vectors = column(ents[f"{P}/fig5/match"], "Arrows2D:vectors")
-    # steps 0 and 2 chose pair B (CCD 0), step 1 pair A
-    assert origins[0] == [[12.5, 12.5]] and vectors[0] == [[21.0, -12.0]]
-    assert origins[1] == [[3.5, 2.5]] and vectors[1] == [[20.0, 8.0]]
-    r_orig = column(ents[f"{P}/fig5/rematch"], "Arrows2D:origins")
-    r_vec = column(ents[f"{P}/fig5/rematch"], "Arrows2D:vectors")
-    assert r_orig[1] == [[23.5, 10.5]] and r_vec[1] == [[-17.0, -8.0]]
-    assert r_orig[2] == [[33.5, 0.5]] and r_vec[2] == [[-21.0, 12.0]]
+    def ends(entity, step):
+        """(start, end) of a bowed arrow's curve at a step, and its head's tip."""
+        curve = np.array(column(ents[entity], "LineStrips2D:strips")[step][0])
+        head = ents[f"{entity}/head"]
+        tip = np.add(column(head, "Arrows2D:origins")[step][0], column(head, "Arrows2D:vectors")[step][0])
+        assert np.allclose(tip, curve[-1])
+        return curve[0].tolist(), curve[-1].tolist(), curve[len(curve) // 2]
+    # steps 0 and 2 chose pair B (CCD 0), step 1 pair A; the end points are exact
+    assert ends(f"{P}/fig5/match", 0)[:2] == ([12.5, 12.5], [33.5, 0.5])
+    assert ends(f"{P}/fig5/match", 1)[:2] == ([3.5, 2.5], [23.5, 10.5])
+    assert ends(f"{P}/fig5/rematch", 1)[:2] == ([23.5, 10.5], [6.5, 2.5])
+    assert ends(f"{P}/fig5/rematch", 2)[:2] == ([33.5, 0.5], [12.5, 12.5])
+    # CCD 0: the rematch runs back along the match; bowed to their own left they stay apart
+    gap = np.hypot(*(ends(f"{P}/fig5/match", 0)[2] - ends(f"{P}/fig5/rematch", 0)[2]))
+    assert gap > 0.1 * np.hypot(21.0, -12.0)
+    labels = [column(ents[f"{P}/fig5/{k}/label"], "Points2D:positions")[0][0] for k in ("match", "rematch")]
+    assert np.hypot(*np.subtract(*labels)) > 0.3 * np.hypot(21.0, -12.0)   # the labels no longer collide
     strips = column(ents[f"{P}/fig5/ccd"], "LineStrips2D:strips")
     assert strips[1] == [[[3.5, 2.5], [6.5, 2.5]]]
     ring = np.array(strips[0][0])
@@ -124,8 +132,8 @@ def test_fig5_entities_and_arrow_endpoints(tmp_path):
     assert a_d[1] == [[3.5, 2.5]] and a_d[0] == [[12.5, 12.5]]
     # the grid beneath: every pair at every step, each with its score
     for k, pair in enumerate((PAIR_A, PAIR_B)):
-        o = column(ents[f"{P}/pairs/{k}/match"], "Arrows2D:origins")
-        assert sorted(o) == [0, 1, 2] and o[0] == [[pair["a_d_px"][1] + 0.5, pair["a_d_px"][0] + 0.5]]
+        o = column(ents[f"{P}/pairs/{k}/match"], "LineStrips2D:strips")
+        assert sorted(o) == [0, 1, 2] and o[0][0][0] == [pair["a_d_px"][1] + 0.5, pair["a_d_px"][0] + 0.5]
         labels = column(ents[f"{P}/pairs/{k}/caption"], "Points2D:labels")
         assert labels[1] == [f"{pair['policy']}/demo{pair['demo']}: CCD {pair['ccd']:.3f} m, L2CD {pair['l2cd']:.3g}, "
                              f"#{2 - k}{' (chosen)' if k == 0 else ''}"]

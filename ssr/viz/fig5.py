@@ -33,6 +33,25 @@ def centre(px_rc: Sequence[int]) -> np.ndarray:
     return np.array([float(px_rc[1]) + 0.5, float(px_rc[0]) + 0.5])
 
 
+ARROW_BOW = 0.06    # match and rematch arrows bend this fraction of their length to their left
+
+
+def bowed(a: np.ndarray, b: np.ndarray, bow: float = ARROW_BOW, n: int = 24) -> np.ndarray:
+    """(n, 2) points of a quadratic curve a -> b whose middle sits ``bow`` x its length to the
+    left of the chord, end points exact. The match (a_d -> a_l) and rematch (a_l -> a_rematch)
+    arrows often run along one line in opposite directions: bowed to their own left, they bend to
+    opposite sides and stay apart (the videos and the Rerun view draw them so)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    v = b - a
+    length = float(np.hypot(*v))
+    if length < 1e-9:
+        return np.repeat(a[None], n, axis=0)
+    left = np.array([v[1], -v[0]]) / length
+    ctrl = (a + b) / 2 + 2 * bow * length * left
+    t = np.linspace(0, 1, n)[:, None]
+    return (1 - t) ** 2 * a + 2 * (1 - t) * t * ctrl + t ** 2 * b
+
+
 def ring(c: np.ndarray, radius: float = RING_PX, n: int = RING_POINTS) -> np.ndarray:
     """(n + 1, 2) closed polyline on the circle of ``radius`` around ``c`` (first point repeated)."""
     t = np.linspace(0.0, 2 * np.pi, n + 1)

@@ -53,7 +53,7 @@ import rerun.blueprint as rrb
 from ssr import records as record
 from ssr.core.geometry import resolution
 from ssr.records import NOMINAL_ENV, RecordError, RunLayout, TrialRecord, read_trial, read_trial_summary, to_jsonable
-from ssr.viz.fig5 import Layout, PairMarks, action_jaw, decision_marks, steps, world_value
+from ssr.viz.fig5 import Layout, PairMarks, action_jaw, bowed, decision_marks, steps, world_value
 from ssr.viz.palette import A_D_RGB, ACTION_RGB, CHOSEN_RGB, FRAME_RGB, MATCH_RGB, NORMAL_RGB, POINTS_RGB, REMATCH_RGB
 
 APP_ID = "ssr_view"
@@ -239,18 +239,34 @@ class TrialLogger:
                                                colors=[REMATCH_RGB[m.chosen], FRAME_RGB[m.chosen]][-len(at):]))
         rec.log(f"{base}/a_d", rr.Points2D([m.a_d], colors=[A_D_RGB], radii=1.5 * r, labels=["a_d"]))
         rec.log(f"{base}/a_l", rr.Points2D([m.a_l], colors=[MATCH_RGB[m.chosen]], radii=1.5 * r, labels=["a_l"]))
-        rec.log(f"{base}/match", rr.Arrows2D(origins=[m.match[0]], vectors=[m.match[1]], colors=[MATCH_RGB[m.chosen]],
-                                             radii=r, labels=["match"], show_labels=big))
+        self._arrow(f"{base}/match", m.match, MATCH_RGB[m.chosen], "match", big)
         if m.rematch is None:
-            rec.log(f"{base}/rematch", rr.Clear(recursive=False))
+            self._arrow(f"{base}/rematch", None, None, "", big)
             rec.log(f"{base}/ccd", rr.Clear(recursive=False))
             return
-        rec.log(f"{base}/rematch", rr.Arrows2D(origins=[m.rematch[0]], vectors=[m.rematch[1]],
-                                               colors=[REMATCH_RGB[m.chosen]], radii=r, labels=["rematch"],
-                                               show_labels=big))
+        self._arrow(f"{base}/rematch", m.rematch, REMATCH_RGB[m.chosen], "rematch", big)
         strip = m.ccd_ring if m.ccd_ring is not None else m.ccd_segment
         rec.log(f"{base}/ccd", rr.LineStrips2D([strip], colors=[REMATCH_RGB[m.chosen]], radii=r / 2,
                                                labels=[m.ccd_text], show_labels=False))
+
+    def _arrow(self, path: str, arrow: tuple[np.ndarray, np.ndarray] | None, colour, label: str, big: bool) -> None:
+        """A bowed arrow (``ssr.viz.fig5.bowed``, as the videos draw it: the match and rematch
+        arrows bend to opposite sides, so they stay apart when the CCD is small): the curve
+        (``path``), its head (``path/head``) and its label at the curve's middle (``path/label``);
+        ``arrow`` None clears them."""
+        rec, r = self.rec, self._radius()
+        if arrow is None:
+            rec.log(path, rr.Clear(recursive=True))
+            return
+        pts = bowed(arrow[0], arrow[0] + arrow[1])
+        rec.log(path, rr.LineStrips2D([pts], colors=[colour], radii=r))
+        rec.log(f"{path}/head", rr.Arrows2D(origins=[pts[-3]], vectors=[pts[-1] - pts[-3]], colors=[colour], radii=r))
+        if big:   # the label beyond the curve's middle, on its outer side: opposite arrows' labels part
+            mid, chord = pts[len(pts) // 2], pts[-1] - pts[0]
+            out = np.array([chord[1], -chord[0]]) * 0.12
+            rec.log(f"{path}/label", rr.Points2D([mid + out], radii=0.01, labels=[label], colors=[colour]))
+        else:
+            rec.log(f"{path}/label", rr.Clear(recursive=False))
 
     def decision(self, step: int, decision: Mapping, demos: Mapping[int, np.ndarray] | None = None) -> None:
         """``decision``: the decision dict; each pair's demo frame from its ``demo_color`` or ``demos[k]``."""
@@ -397,8 +413,11 @@ def trial_tab(prefix: str, n_pairs: int, scene: bool = True) -> rrb.Container:
     top = [rrb.Spatial2DView(origin=f"{prefix}/fig5", name="Fig. 5: demo | live, chosen pair"),
            rrb.Vertical(rrb.Spatial2DView(origin=f"{prefix}/live", name="live colour, action"),
                         rrb.Spatial2DView(origin=f"{prefix}/height", name="live height, action"))]
-    if scene:
-        top.append(rrb.Spatial3DView(origin=f"{prefix}/world", name="world"))
+    if scene:   # the eye framed on the 0.448 m workspace (centred on the robot frame's origin), from the front
+        top.append(rrb.Spatial3DView(origin=f"{prefix}/world", name="world",
+                                     eye_controls=rrb.EyeControls3D(position=[0.0, -0.75, 0.55],
+                                                                    look_target=[0.0, 0.0, 0.03],
+                                                                    eye_up=[0.0, 0.0, 1.0])))
     rows: list[Any] = [rrb.Horizontal(*top, column_shares=[2.0, 1.0, 1.2][:len(top)])]
     if n_pairs:
         rows.append(rrb.Grid(*[rrb.Spatial2DView(origin=f"{prefix}/pairs/{k}", name=f"pair {k}")

@@ -23,7 +23,17 @@ from matplotlib import colormaps
 from PIL import Image, ImageDraw, ImageFont
 
 from ssr.core.geometry import resolution
-from ssr.viz.fig5 import Layout, PairMarks, StepView, action_jaw, decision_marks, steps, world_value
+from ssr.viz.fig5 import (
+    ARROW_BOW,
+    Layout,
+    PairMarks,
+    StepView,
+    action_jaw,
+    bowed,
+    decision_marks,
+    steps,
+    world_value,
+)
 from ssr.viz.palette import A_D_RGB, ACTION_RGB, BG, DIM, FG, MATCH_RGB, POINTS_RGB, REMATCH_RGB
 
 PAD = 10
@@ -50,17 +60,10 @@ def _up(img: np.ndarray | None, s: int, px: int) -> Image.Image:
 
 
 def _arrow(d: ImageDraw.ImageDraw, a: np.ndarray, b: np.ndarray, colour, width: int, bow: float = 0.0) -> None:
-    """An arrow a -> b; ``bow`` bends it into a quadratic curve whose middle sits ``bow`` x its
-    length to the left of the chord (so the match and rematch arrows, which often run along the
-    same line, stay apart). The end points are exact."""
-    v = b - a
-    n = float(np.hypot(*v))
-    if n < 1e-6:
+    """An arrow a -> b, bent by ``bow`` (``ssr.viz.fig5.bowed``)."""
+    if float(np.hypot(*(b - a))) < 1e-6:
         return
-    u, w = v / n, np.array([v[1], -v[0]]) / n
-    ctrl = (a + b) / 2 + 2 * bow * n * w
-    t = np.linspace(0, 1, 24)[:, None]
-    pts = (1 - t) ** 2 * a + 2 * (1 - t) * t * ctrl + t ** 2 * b
+    pts = bowed(a, b, bow)
     d.line([tuple(q) for q in pts], fill=colour, width=width, joint="curve")
     tip = pts[-1] - pts[-3]
     u = tip / max(float(np.hypot(*tip)), 1e-6)
@@ -72,9 +75,9 @@ def _arrow(d: ImageDraw.ImageDraw, a: np.ndarray, b: np.ndarray, colour, width: 
 def _marks(d: ImageDraw.ImageDraw, m: PairMarks, origin: np.ndarray, s: float, width: int) -> None:
     """Draw a pair's marks (layout coordinates scaled by s, shifted to origin)."""
     P = lambda q: origin + s * np.asarray(q)  # noqa: E731
-    _arrow(d, P(m.match[0]), P(m.match[0] + m.match[1]), MATCH_RGB[m.chosen], width, bow=0.06)
+    _arrow(d, P(m.match[0]), P(m.match[0] + m.match[1]), MATCH_RGB[m.chosen], width, bow=ARROW_BOW)
     if m.rematch is not None:
-        _arrow(d, P(m.rematch[0]), P(m.rematch[0] + m.rematch[1]), REMATCH_RGB[m.chosen], width, bow=0.06)
+        _arrow(d, P(m.rematch[0]), P(m.rematch[0] + m.rematch[1]), REMATCH_RGB[m.chosen], width, bow=ARROW_BOW)
         strip = m.ccd_ring if m.ccd_ring is not None else m.ccd_segment
         d.line([tuple(P(q)) for q in strip], fill=REMATCH_RGB[m.chosen], width=max(1, width - 1))
     r = max(2.0, 1.2 * width)

@@ -41,6 +41,8 @@ def _cases(tmp):
         (f + ["loss_window=1000"], 2, "loss_window=1000: must be >= 1 and <= steps=333"),
         (["-m", "ssr.record", "recover", EXAMPLE, "--out", f"{tmp}/nope/x.mcap"], 2, "does not exist"),
         (["-m", "ssr.bench", "world", "profile=nope"], 2, "unknown profile 'nope'"),
+        (["-m", "ssr.view", EXAMPLE, "--save", tmp], 2, "is a folder; give a file name"),
+        (["-m", "ssr.view", EXAMPLE, "--video", f"{tmp}/v.mp4", "--fps", "0"], 2, "--fps 0: give 0.1 to 120"),
         (["-m", "ssr.bench", "world", "trials=-1"], 2, "trials=-1: must be >= 1"),
         (["-m", "ssr.bench", "ssr", "repeats=-2"], 2, "repeats=-2: must be >= 1"),
         (["-m", "ssr.sweep", "--cfg", "job", "method=nope"], 2, "unknown method 'nope'"),

@@ -637,6 +637,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--step", type=int, default=0, help="the step for --png (default 0)")
     ap.add_argument("--fps", type=float, default=2.0, help="video frames (steps) per second (default 2)")
     args = ap.parse_args(argv)
+    bad = (f"--fps {args.fps:g}: give 0.1 to 120 frames (steps) per second" if not 0.1 <= args.fps <= 120 else
+           f"--step {args.step}: steps are numbered from 0" if args.step < 0 else None)
+    if bad:
+        print(f"ssr.view: {bad}", file=sys.stderr)
+        return 2
     try:
         files = select(args.paths, args.method, args.fold, args.env, args.seed, args.trial, args.failed)
         if args.video:
@@ -651,6 +656,9 @@ def main(argv: list[str] | None = None) -> int:
             print(write_frame_png(files[0], args.png, args.step))
             return 0
         if args.save:
+            if Path(args.save).is_dir():
+                raise ViewError(f"--save {args.save} is a folder; give a file name, e.g. "
+                                f"{Path(args.save) / 'trials.rrd'}")
             print(convert(files, args.save))
             return 0
         trials, pre, bp = _prepare(files)
@@ -659,6 +667,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, RecordError) as e:   # ViewError, and bad --video targets
         print(f"ssr.view: {e}", file=sys.stderr)
         return 2
+    except OSError as e:   # a read-only or full folder for --save / --video / --png
+        print(f"ssr.view: cannot write {e.filename or 'the output'} ({e.strerror or e}); give a path you can write",
+              file=sys.stderr)
+        return 1
     for p, t in zip(pre, trials):
         log_trial(rec, t, p)
     rec.flush()

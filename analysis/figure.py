@@ -25,6 +25,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from analysis import metrics, paper  # noqa: E402
+from ssr.core import files as atomic  # noqa: E402
 
 _PALETTE = plt.get_cmap("tab10").colors
 
@@ -177,8 +178,7 @@ def _save(fig, *paths: Path) -> list[Path]:
     carries no creation date, so the same tables give the same bytes."""
     fig.tight_layout()
     for p in paths:
-        p.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(p, dpi=120, **({"metadata": {"CreationDate": None}} if p.suffix == ".pdf"
-                                   else {}))
+        with atomic.replacing(p) as tmp:   # a reader never sees half a figure
+            fig.savefig(tmp, dpi=120, **({"metadata": {"CreationDate": None}} if p.suffix == ".pdf" else {}))
     plt.close(fig)
     return list(paths)

@@ -31,6 +31,7 @@ import pandas as pd
 
 from analysis import metrics, render
 from analysis.render import _f, _finite
+from ssr.core import files as atomic
 
 PARTS = ("count", "rate", "interval", "paper", "diff", "sd")
 DEFAULT_PARTS = ("count", "rate", "paper")
@@ -396,10 +397,10 @@ def write_files(tables: dict[str, pd.DataFrame], out: Path, text: str,
     """tables.tex (``text``) and one <table>.tex per table (comparisons and orderings only when
     they have rows) in ``out``; returns the paths."""
     paths = [out / "tables.tex"]
-    paths[0].write_text(text, encoding="utf-8")
+    atomic.write_text(paths[0], text)
     for n, lay in layouts(tables, parts).items():
         if lay is None and n in render.OPTIONAL:
             continue
         paths.append(out / f"{n}.tex")
-        paths[-1].write_text(_body(n, lay), encoding="utf-8")
+        atomic.write_text(paths[-1], _body(n, lay))
     return paths

@@ -23,6 +23,7 @@ import pandas as pd
 
 from analysis import metrics, paper
 from analysis.orderings import SIM_ENV, display_orderings
+from ssr.core import files as atomic
 
 EXT = {"markdown": "md", "latex": "tex", "csv": "csv", "json": "json"}
 SHOWN = ("table2", "table4", "table4_costs", "table5", "comparisons", "orderings")
@@ -291,7 +292,7 @@ def write_files(tables: dict[str, pd.DataFrame], fmt: str, out: Path, text: str,
         from analysis import latex
         return latex.write_files(tables, out, text, parts or latex.DEFAULT_PARTS)
     paths = [out / f"tables.{EXT[fmt]}"]
-    paths[0].write_text(text, encoding="utf-8")
+    atomic.write_text(paths[0], text)
     if fmt == "csv":
         return paths
     for n in SHOWN:
@@ -303,6 +304,6 @@ def write_files(tables: dict[str, pd.DataFrame], fmt: str, out: Path, text: str,
             body = json.dumps(records(tables[n]), allow_nan=False, indent=1) + "\n"
         else:
             body = render(shown_frame(tables, n), fmt)
-        path.write_text(body, encoding="utf-8")
+        atomic.write_text(path, body)
         paths.append(path)
     return paths

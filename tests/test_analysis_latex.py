@@ -43,7 +43,8 @@ def test_every_table_is_a_captioned_labelled_table(tmp_path, capsys) -> None:
     assert "All rows: profile unknown, seeds 1." in t2 and "Profile" not in t2 and "Seeds" not in t2
     assert "\\textit{stack (sim)}" in t2 and "\\textit{row (shifted)}" in t2
     # count, rate and the paper's value in their own columns: ssr_ccd 2 of 3 stacks, paper 24 %
-    assert "ssr\\_ccd & 2/3 & 67 & 24 &" in t2 and re.search(r"(?<!\\)ssr_ccd", out) is None
+    body = "\n".join(line for line in out.splitlines() if not line.startswith("%"))   # comments may say anything
+    assert "ssr\\_ccd & 2/3 & 67 & 24 &" in t2 and re.search(r"(?<!\\)ssr_ccd", body) is None
     assert "\\multicolumn{3}{c}{Trials}" in t2 and "\\cmidrule(lr){2-4}" in t2
     assert "ssr\\_ccd \\textgreater{} ssr\\_l2cd" in envs[-1]  # the orderings' group rows
     for name, env in zip(render.SHOWN, envs):

@@ -115,3 +115,19 @@ def test_a_non_finite_or_huge_integer_in_a_trials_file_is_named(tmp_path, col, v
     df.to_csv(tmp_path / "mine.csv", index=False)
     with pytest.raises(TrialDataError, match=rf"column '{col}' has 1 bad value\(s\).*expected integers"):
         read_trials_file(tmp_path / "mine.csv")
+
+
+def test_outputs_are_replaced_atomically(tmp_path):
+    """Issue 23: the tables' and figures' files are written to a writer-unique temporary and
+    renamed, so a reader never sees half a file and no temporary is left behind."""
+    from ssr.core import files
+
+    target = tmp_path / "t" / "tables.json"
+    files.write_text(target, "old")
+    with pytest.raises(RuntimeError):
+        with files.replacing(target) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("killed mid-write")
+    assert target.read_text() == "old" and sorted(p.name for p in target.parent.iterdir()) == ["tables.json"]
+    files.write_text(target, "new")
+    assert target.read_text() == "new" and len(list(target.parent.iterdir())) == 1

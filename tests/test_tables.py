@@ -25,6 +25,11 @@ from conftest import REPO, run_cli  # tests/ is on sys.path (rootdir import mode
 from test_metrics import trial
 
 
+def others(warnings) -> list[str]:
+    """The warnings other than Table 4's note on fewer than four tasks, which the small fixtures
+    (two tasks) always get (tests/test_analysis_comparisons.py tests that note)."""
+    return [w for w in warnings if "Table 4 averages fewer than" not in w]
+
 def write_index(root: Path, rows: list[dict]) -> Path:
     root.mkdir(parents=True, exist_ok=True)
     path = root / "index.jsonl"
@@ -63,7 +68,7 @@ def test_json_from_index_and_csv(tmp_path: Path, capsys) -> None:
     assert rc == 0
     doc = json.loads(out)
     assert set(doc) == {"profiles", "warnings", "table2", "table4", "table5", "comparisons", "orderings"}
-    assert doc["profiles"] == ["unknown"] and doc["warnings"] == []
+    assert doc["profiles"] == ["unknown"] and others(doc["warnings"]) == []
     assert {(c["method_b"], c["task"]) for c in doc["comparisons"]} == {
         ("ssr_l2cd", "stack"), ("ssr_l2cd", "unstack"), ("ssr_l2cd", "all")}
     base = {"method", "env", "trials", "success_rate", "success_ci_low", "success_ci_high",
@@ -137,7 +142,8 @@ def test_latex_is_escaped_and_markdown_renders(tmp_path: Path, capsys) -> None:
     write_index(runs, sim_rows())
     rc, out, _ = run_main([str(runs), "--format", "latex", "--out", str(tmp_path)], capsys)
     assert rc == 0 and "\\begin{tabular}" in out and "\\toprule" in out
-    assert "ssr\\_ccd" in out and re.search(r"(?<!\\)ssr_ccd", out) is None
+    body = "\n".join(line for line in out.splitlines() if not line.startswith("%"))   # comments may say anything
+    assert "ssr\\_ccd" in out and re.search(r"(?<!\\)ssr_ccd", body) is None
     assert (tmp_path / "table2.tex").read_text().count("ssr\\_l2cd") == 2
     assert out.isascii() and "2/3 & 67 & 24" in out  # k/n, ours and the paper's, in %
     rc, out, _ = run_main([str(runs), "--format", "latex", "--columns", "rate,interval"], capsys)
@@ -310,7 +316,7 @@ def test_real_mcap_records_with_a_truncated_one(tmp_path: Path, capsys) -> None:
     capsys.readouterr()
     rc, out, err = run_main([str(tmp_path), "--format", "json", "--out", str(tmp_path / "o")],
                             capsys)
-    assert rc == 0 and err.count("warning:") == 1
+    assert rc == 0 and len(others(x for x in err.splitlines() if x.startswith("warning:"))) == 1
     (cell,) = json.loads(out)["table2"]
     assert (cell["trials"], cell["successes"], cell["recovery"]) == (2, 1, 0.0)
 
@@ -587,7 +593,7 @@ def test_profile_warning_only_for_non_paper_profiles(tmp_path, capsys) -> None:
         rc, out, err = run_main([str(runs), "--format", "json"], capsys)
         assert rc == 0
         assert ("warning: profile smoke is compared with the paper" in err) == warned
-        assert len(json.loads(out)["warnings"]) == int(warned)
+        assert len(others(json.loads(out)["warnings"])) == int(warned)
         assert json.loads(out)["profiles"] == [profile or "unknown"]
 
 

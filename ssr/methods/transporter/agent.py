@@ -129,5 +129,6 @@ def build_transporter(fold: str, profile: Profile | str, *, env=None, checkpoint
     profile = load_profile(profile) if isinstance(profile, str) else profile
     cmd = train_command(fold, profile.name, seed)
     path = checkpoint_path(fold, profile.name, seed) if checkpoint is None else Path(checkpoint)
-    expect = {"fold": fold, "profile": profile.name, **({"seed": int(seed)} if checkpoint is None else {})}
+    expect = {"kind": "transporter", "fold": fold, "profile": profile.name,
+              **({"seed": int(seed)} if checkpoint is None else {})}   # sidecars before "kind" skip that check
     return TransporterPolicy(path, profile, make_cmd=cmd, expect=expect)

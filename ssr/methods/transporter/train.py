@@ -124,7 +124,8 @@ def _sidecar(profile: Profile, demos, sig: dict, step: int, wall: float, losses:
     tot = [round(a + b, 4) for a, b in losses]
     w = profile.world
     return dict(
-        method="transporter", fold=sig["tasks"][0] if len(sig["tasks"]) == 1 else None, tasks=sig["tasks"],
+        kind="transporter", method="transporter", fold=sig["tasks"][0] if len(sig["tasks"]) == 1 else None,
+        tasks=sig["tasks"],
         profile=profile.name, train_steps=step, annotated_actions=int(sum(len(d.steps) for d in demos)), actions=0,
         wall_time_s=round(wall, 2), s_per_step=round(wall / step, 4) if step else None, n_demos=len(demos),
         demo_seeds=sig["demo_seeds"], n_samples=n_samples, seed=sig["seed"],

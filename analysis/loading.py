@@ -536,7 +536,7 @@ def default_runs_dir(cwd: Path | str = ".") -> Path:
 CELL = ("profile", "method", "fold", "env", "policy_seed")
 
 
-def _warn_mixed_configs(df: pd.DataFrame) -> None:
+def warn_mixed_configs(df: pd.DataFrame) -> None:
     """One warning naming the cells (profile, method, fold, env, policy seed) whose trials were
     made with more than one config (the rows' ``config``: their inputs' sha256 without the trial;
     rows made before it existed have none and are not compared)."""
@@ -570,7 +570,7 @@ def load_trials(runs_dirs: Iterable[Path | str] = (),
     frames += [read_trials_file(f, topple_scoring) for f in trials_files]
     if not frames:
         return pd.DataFrame(columns=list(COLUMNS))
-    _warn_mixed_configs(pd.concat(frames, ignore_index=True))
+    warn_mixed_configs(pd.concat(frames, ignore_index=True))
     if len(frames) == 1:
         return frames[0]
     return validate_trials(pd.concat(frames, ignore_index=True), source="all inputs",

@@ -1,19 +1,34 @@
-"""A self-contained HTML report of one or more sweeps: tables, figures and every trial.
+"""A portable HTML report of one or more sweeps: tables, figures, every trial, and provenance.
 
-    python analysis/report.py [RUNS_DIR ...] [--trials FILE] --out DIR [--thumb-px N]
+    python analysis/report.py [RUNS_DIR ...] [--trials FILE] --out DIR [--checkpoints DIR] [--thumb-px N]
 
-Writes ``DIR/index.html`` only, and it opens from disk with no server and no network: the
-tables (analysis/tables.py, the paper's values beside ours), Figure 6 and the performance
-profiles as embedded PNGs, and a per-trial table (method, fold, env, profile, policy seed,
-trial, success, actions, end reason, tie rate) that filters and sorts in the browser with inline
-JavaScript. The URL query pre-sets the filters and the order, e.g.
-``index.html?method=ssr_ccd&fold=row&success=0&sort=actions&desc=1``.
+Writes ``DIR/index.html`` and the files it links, and the folder opens from disk with no server
+and no network, here or anywhere it is copied or zipped to: every link is relative and points
+inside DIR. The page holds the tables (analysis/tables.py, the paper's values beside ours),
+Figure 6 and the performance profiles as embedded PNGs, and a per-trial table (method, fold, env,
+profile, policy seed, trial, success, actions, max progress, end reason, tie rate) that filters and
+sorts in the browser with inline JavaScript. The URL query pre-sets the filters and the order,
+e.g. ``index.html?method=ssr_ccd&fold=row&success=0&sort=actions&desc=1``.
 
-Each trial whose MCAP record exists gets a thumbnail of its last colour heightmap (read with
-``ssr.records.read_trial``) and links to the record, its video (``<record>.mp4`` or
-``<stem>.mp4`` beside it) and its Rerun file (``.rrd`` likewise) where those exist. The tie
-rate is the fraction of decisions whose ``n_tied`` (candidates tied at the best score) is above
-one; it is blank when the decisions do not record ``n_tied``.
+RUNS_DIR is a sweep's folder (records, ``index.jsonl``), a folder holding only its index
+(``results/cpu``: every column is filled from the index, and the page says once that the records
+are not committed and which commands make them), or a folder of example records named
+``<method>-<fold>-<trial>.mcap`` (``results/cpu/examples``); see ``analysis/report_inputs.py``.
+Each trial whose MCAP record exists (an index's example records under ``examples/`` count for
+their rows) gets a thumbnail of its last colour heightmap (``ssr.records.read_trial``) and links
+to copies, under ``DIR/files/``, of the record, its video (``<record>.mp4`` or ``<stem>.mp4``
+beside it, also played in the page's Videos section) and its Rerun file (``.rrd`` likewise).
+The tie rate is ``tied_decisions / pair_decisions`` of the row (the share of the decisions between
+policy-demo pairs with more than one pair at the best score), else, for rows without those
+counts, the fraction of the record's decisions whose ``n_tied`` is above one; "–" where no
+decision ranked candidates.
+
+The provenance section (``analysis/report_provenance.py``) shows the inputs, the command lines
+that made the runs and the checkpoints, the commit and package versions from the records, and
+the checkpoints each method used (from ``--checkpoints``, default the project's ``checkpoints/``)
+with their sha256 checked; their learning curves are copied into ``DIR/curves/``.
+
+No file outside the runs folders and the checkpoints folder is read, embedded or linked (issue 23).
 """
 from __future__ import annotations
 
@@ -21,8 +36,9 @@ import argparse
 import base64
 import html
 import io
-import os
+import math
 import re
+import shlex
 import sys
 import warnings
 from pathlib import Path
@@ -31,26 +47,28 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from analysis import render, summary, tables
+from analysis import render, report_inputs, report_provenance, summary, tables
 from analysis.loading import AnalysisWarning, default_runs_dir, warn
+from analysis.report_inputs import Assets, Source, beside_inside, file_rel, row_record
 
+REPO = Path(__file__).resolve().parent.parent
 TRIAL_COLUMNS = (("method", "Method"), ("fold", "Fold"), ("env", "Env"), ("profile", "Profile"),
                  ("policy_seed", "Seed"), ("trial", "Trial"), ("success", "Success"),
                  ("n_actions", "Actions"), ("max_progress", "Max progress"),
                  ("end_reason", "End reason"), ("tie_rate", "Tie rate"))
 FILTERS = ("method", "fold", "env", "profile", "policy_seed", "success")
+MAX_PLAYERS = 48   # video players in the Videos section; further videos are linked from their rows
+NOT_APPLICABLE = "–"
 
 
 # --- per-trial media -------------------------------------------------------------------------
 def record_path(row: dict) -> Path | None:
-    """The row's MCAP record on disk (its "path" under its sweep folder), or None."""
-    rel, src = row.get("path"), row.get("source")
-    if not isinstance(rel, str) or not rel:
+    """The row's MCAP record inside its sweep folder (its "path" under its "source"), or None."""
+    src = row.get("source")
+    if not isinstance(src, str) or not Path(src).is_dir():
         return None
-    p = Path(rel)
-    if not p.is_absolute() and isinstance(src, str) and Path(src).is_dir():
-        p = Path(src) / p
-    return p if p.is_file() else None
+    rec, _ = row_record(row, {src: Source(Path(src), "sweep", "runs")})
+    return rec
 
 
 def beside(record: Path, ext: str) -> Path | None:
@@ -82,6 +100,30 @@ def tie_rate(decisions: Sequence[dict]) -> float | None:
     return float(np.mean([t > 1 for t in ties])) if ties else None
 
 
+def _count(v: object) -> int | None:
+    if isinstance(v, (bool, np.bool_)) or v is None:
+        return None
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)) and math.isfinite(v) and float(v).is_integer():
+        return int(v)
+    return None
+
+
+def row_tie_rate(row: dict, record_rate: float | None = None) -> tuple[float | None, str]:
+    """(tie rate, why) of one trial: the row's ``tied_decisions / pair_decisions``, else the
+    record's (:func:`tie_rate`), else None with the reason."""
+    tied, pairs = _count(row.get("tied_decisions")), _count(row.get("pair_decisions"))
+    if pairs is not None and tied is not None:
+        if pairs > 0:
+            return tied / pairs, f"{tied} of {pairs} pair decisions tied"
+        if record_rate is None:
+            return None, "no decision ranked policy-demo pairs"
+    if record_rate is not None:
+        return record_rate, "from the record's decisions (n_tied)"
+    return None, "no decision here records ties"
+
+
 def trial_media(record: Path, px: int) -> dict:
     """Thumbnail, tie rate and end reason from a record; {} when it cannot be read."""
     from ssr.records import RecordError, read_trial
@@ -101,10 +143,9 @@ def trial_media(record: Path, px: int) -> dict:
 
 
 # --- HTML pieces -----------------------------------------------------------------------------
-def _link(target: Path | None, out: Path, label: str, title: str = "") -> str:
-    if target is None:
+def _a(href: str | None, label: str, title: str = "") -> str:
+    if not href:
         return ""
-    href = Path(os.path.relpath(target.resolve(), out.resolve())).as_posix()
     tip = f' title="{html.escape(title)}"' if title else ""
     return f'<a href="{html.escape(href)}"{tip}>{label}</a>'
 
@@ -137,27 +178,60 @@ def _fmt(key: str, v: object) -> tuple[str, str]:
     return str(v), str(v)
 
 
-def trials_html(trials: pd.DataFrame, out: Path, px: int, thumbs: bool) -> str:
+def _label(r: dict) -> str:
+    env = "" if r.get("env") in (None, "sim") else f" {r['env']}"
+    return f"{r.get('method')} {r.get('fold')}{env} s{r.get('policy_seed')} trial {r.get('trial')}"
+
+
+class Page:
+    """What the trial table found on its way, for the sections after it."""
+
+    def __init__(self, out: Path, sources: Sequence[Source], px: int, thumbs: bool) -> None:
+        self.assets = Assets(out)
+        self.sources = report_inputs.folder_sources(sources)
+        self.px, self.thumbs = px, thumbs
+        self.records: list[tuple[Path, dict]] = []          # (record, row) of rows with one
+        self.videos: list[tuple[str, str, str]] = []        # (href, caption, poster)
+        self.mcap_href: dict[Path, str] = {}
+
+    def media(self, r: dict) -> dict:
+        rec, src = row_record(r, self.sources)
+        if rec is None or src is None:
+            return {}
+        media = trial_media(rec, self.px) if self.thumbs else {}
+        media["mcap"] = self.mcap_href[rec] = self.assets.add(rec, file_rel(src, rec))
+        for ext in (".mp4", ".rrd"):
+            f = beside_inside(rec, ext, src.path)
+            if f is not None:
+                media[ext] = self.assets.add(f, file_rel(src, f))
+        self.records.append((rec, r))
+        if ".mp4" in media:
+            self.videos.append((media[".mp4"], _label(r), media.get("thumb", "")))
+        return media
+
+
+def trials_html(trials: pd.DataFrame, page: Page) -> str:
     rows, n_media = [], 0
     for r in trials.to_dict("records"):
-        rec = record_path(r)
-        media = trial_media(rec, px) if (rec is not None and thumbs) else {}
-        n_media += bool(media)
-        r = dict(r, fold=r.get("fold"), tie_rate=media.get("tie_rate"),
+        media = page.media(r)
+        n_media += "mcap" in media
+        rate, why = row_tie_rate(r, media.get("tie_rate"))
+        r = dict(r, fold=r.get("fold"), tie_rate=rate,
                  end_reason=r.get("end_reason") if isinstance(r.get("end_reason"), str)
                  else media.get("end_reason"))
         cells = []
         for key, _ in TRIAL_COLUMNS:
             text, val = _fmt(key, r.get(key))
             cls = f' class="{"ok" if r["success"] else "fail"}"' if key == "success" else ""
+            if key == "tie_rate":
+                cls, text = f' title="{html.escape(why)}"', text or NOT_APPLICABLE
             cells.append(f'<td data-v="{html.escape(val)}"{cls}>{html.escape(text)}</td>')
         thumb = (f'<img class="thumb" alt="last heightmap" src="{media["thumb"]}">'
-                 if "thumb" in media else '<span class="none">no record</span>'
-                 if rec is None else "")
+                 if "thumb" in media else "")
         links = " ".join(x for x in (
-            _link(beside(rec, ".mp4"), out, "video") if rec else "",
-            _link(beside(rec, ".rrd"), out, "rrd", "open with: rerun FILE.rrd") if rec else "",
-            _link(rec, out, "mcap", "python -m ssr.view FILE.mcap") if rec else "") if x)
+            _a(media.get(".mp4"), "video"),
+            _a(media.get(".rrd"), "rrd", "open with: rerun FILE.rrd"),
+            _a(media.get("mcap"), "mcap", "python -m ssr.view FILE.mcap")) if x)
         attrs = " ".join(f'data-{k.replace("_", "-")}="{html.escape(_fmt(k, r.get(k))[1])}"'
                          for k in FILTERS)
         rows.append(f"<tr {attrs}>{''.join(cells)}<td>{thumb}</td><td>{links}</td></tr>")
@@ -181,11 +255,93 @@ def _choices(trials: pd.DataFrame, key: str) -> list:
     return sorted(vals, key=lambda v: (str(type(v)), v))
 
 
+def records_note(sources: Sequence[Source], trials: pd.DataFrame,
+                 cmds: report_provenance.Commands) -> str:
+    """The one note for runs folders that hold an index but not its records, with the commands
+    that make them."""
+    bare = [s for s in sources if s.kind == "index"]
+    if not bare:
+        return ""
+    n = sum(s.n_rows for s in bare)
+    ex = sum(e.matched for s in bare for e in s.examples)   # after trials_html matched them
+    where = ", ".join(str(s.path) for s in bare)
+    profiles = sorted(set(trials[trials["source"].astype(str).isin({str(s.path) for s in bare})]
+                          ["profile"].astype(str)))
+    out_dir = f"runs/{profiles[0]}" if len(profiles) == 1 else "runs/<profile>"
+    made = ("the commands that made them" if cmds.exact else
+            f"these commands, rebuilt from the rows (their methods, folds, policy seeds, env and "
+            f"trials per fold; into {out_dir}, the sweep's default out=; each new record's "
+            "fingerprint tells whether it was made with the same inputs as its row)")
+    examples = (f" Only the {ex} trial(s) with an example record (see <a href=\"#examples\">Example "
+                "records</a>) have a heightmap and files here." if ex else "")
+    return (f'<div class="warn" id="records-note"><p>The MCAP records of these {n} trials are not '
+            f"committed: {html.escape(where)} holds their index.jsonl only, so every column of the "
+            f"trial table comes from the index.{examples} Make the records with {made}:</p>"
+            f"<pre><code>{html.escape(chr(10).join(cmds.best))}</code></pre>"
+            f"<p>then <code>python analysis/report.py {html.escape(out_dir)} --out DIR</code> for "
+            "a report with every trial's heightmap, record and video.</p></div>")
+
+
+def examples_html(sources: Sequence[Source], page: Page) -> str:
+    rows = []
+    for s in sources:
+        for ex in s.examples:
+            href = page.mcap_href.get(ex.file.resolve()) or page.assets.add(
+                ex.file.resolve(), file_rel(s, ex.file.resolve()))
+            r = ex.row
+            rate, why = row_tie_rate(r)
+            rel = ex.file.as_posix()
+            matched = ("its own row" if s.kind == "examples" else "row of the index" if ex.matched
+                       else "not in the index (another key or fingerprint)")
+            rows.append(f"<tr><td>{_a(href, html.escape(ex.file.name))}</td><td>"
+                        f"{html.escape(_label(r))}</td><td>{'yes' if r.get('success') else 'no'}</td>"
+                        f"<td>{html.escape(str(r.get('n_actions')))}</td><td>"
+                        f"{html.escape(str(r.get('end_reason') or ''))}</td><td title=\"{html.escape(why)}\">"
+                        f"{'' if rate is None else f'{rate:.2f}'}</td><td>{html.escape(matched)}</td>"
+                        f"<td><code>python -m ssr.view {html.escape(rel)}</code></td></tr>")
+    if not rows:
+        return ""
+    return ('<section id="examples"><h2>Example records</h2><p>Records kept beside the results '
+            "for the viewers; copies are in this folder (links). Open one in the Fig. 5 view with "
+            "the command beside it, or write its video with <code>--video FILE.mp4</code>; a video "
+            "named like the record and put beside it is played in the report.</p>"
+            '<div class="scroll"><table class="prov" id="example-table"><thead><tr><th>Record</th>'
+            "<th>Trial</th><th>Success</th><th>Actions</th><th>End reason</th><th>Tie rate</th>"
+            "<th>In the table as</th><th>View</th></tr></thead><tbody>" + "".join(rows)
+            + "</tbody></table></div></section>\n")
+
+
+def videos_html(page: Page) -> str:
+    if not page.videos:
+        return ""
+    players = "".join(
+        f'<figure class="video"><video controls preload="metadata" src="{html.escape(h)}"'
+        + (f' poster="{p}"' if p else "") + f'></video><figcaption>{html.escape(c)}</figcaption>'
+        "</figure>" for h, c, p in page.videos[:MAX_PLAYERS])
+    more = (f'<p class="note">{len(page.videos) - MAX_PLAYERS} more videos are linked from their '
+            "rows in the trial table.</p>" if len(page.videos) > MAX_PLAYERS else "")
+    return (f'<section id="videos"><h2>Videos ({len(page.videos)})</h2><div class="grid">{players}'
+            f"</div>{more}</section>\n")
+
+
+def curves_html(curves: Sequence[tuple[str, str]]) -> str:
+    if not curves:
+        return ('<section id="curves"><h2>Learning curves</h2><p class="note">No learning curve of '
+                "the checkpoints used is in the checkpoints folder.</p></section>\n")
+    figs = "".join(f'<figure class="curve{" wide" if h.endswith("-losses.png") else ""}"><a '
+                   f'href="{html.escape(h)}"><img class="curve" alt="{html.escape(c)}" '
+                   f'src="{html.escape(h)}"></a><figcaption>'
+                   f"{html.escape(c)}</figcaption></figure>" for h, c in curves)
+    return (f'<section id="curves"><h2>Learning curves of the policies used ({len(curves)})</h2>'
+            f'<div class="grid">{figs}</div></section>\n')
+
+
 CSS = """
 body{font:14px/1.4 system-ui,sans-serif;margin:1.5em;color:#111;background:#fff}
 h1{font-size:1.5em;margin:.2em 0} h2{border-bottom:1px solid #ccc;padding-bottom:.2em}
 h3{font-size:1em;margin:1.2em 0 .3em} nav a{margin-right:1em}
 .warn{background:#fff4d6;border:1px solid #e0b84c;padding:.5em .8em;border-radius:4px}
+div.warn p{margin:.3em 0} div.warn pre{margin:.3em 0}
 .scroll{overflow-x:auto} table{border-collapse:collapse;font-size:12px}
 th,td{border:1px solid #ddd;padding:2px 6px;text-align:left;vertical-align:middle}
 th{background:#f2f2f2} .paper{color:#777} td.ok{color:#0a6d1f;font-weight:600}
@@ -194,6 +350,15 @@ td.fail{color:#b00020} #trial-table th[data-key]{cursor:pointer}
 img.thumb{width:64px;image-rendering:pixelated;display:block} .none,.note{color:#777}
 .controls{margin:.5em 0 .8em} .controls label{margin-right:.8em} figure{margin:0 0 1em}
 img.fig{max-width:100%;border:1px solid #eee}
+pre{background:#f6f6f6;border:1px solid #e4e4e4;padding:.4em .6em;overflow-x:auto;font-size:12px}
+code{font-size:12px} code.sha{font-size:10px;color:#444} span.ok{color:#0a6d1f}
+span.bad{color:#b00020;font-weight:600} table.prov td{vertical-align:top}
+.grid{display:flex;flex-wrap:wrap;gap:10px} figure.curve{width:330px;margin:0}
+img.curve{width:100%;border:1px solid #eee} figure.curve figcaption{font-size:11px;color:#444}
+figure.wide{width:670px} table.nowrap td{white-space:nowrap} table.nowrap td.wrap{white-space:normal}
+td.sha{white-space:normal!important;min-width:200px;max-width:210px} td.sha code.sha{word-break:break-all}
+figure.video{margin:0} figure.video video{width:320px;background:#000;display:block}
+figure.video figcaption{font-size:11px}
 """
 
 JS = """
@@ -259,16 +424,38 @@ def figure_uri(fig) -> str:
 
 
 def build_html(trials: pd.DataFrame, built: dict[str, pd.DataFrame], notes: Sequence[str],
-               out: Path, sources: Sequence[Path], px: int = 64, thumbs: bool = True) -> str:
-    """The whole page (a str of HTML, nothing loaded from outside it but the trial files)."""
+               out: Path, sources: Sequence[Source], px: int = 64, thumbs: bool = True,
+               checkpoints: Path | None = None, report_cmd: str = "python analysis/report.py"
+               ) -> str:
+    """The whole page (a str of HTML); the files it links are copied under ``out`` meanwhile."""
     from analysis.figure import figure6, profiles_figure
 
+    if not isinstance(trials, pd.DataFrame) or "source" not in trials.columns:
+        trials = trials.assign(source="")
+    page = Page(out, sources, px, thumbs)
     tabs = "".join(table_html(render.shown_frame(built, n), n) for n in render.SHOWN)
     fig6 = figure_uri(figure6(built["table4"])) if not built["table4"].empty else ""
     prof = figure_uri(profiles_figure(summary.run_scores(trials)))
+    trial_table = trials_html(trials, page)
+    examples = examples_html(sources, page)
+    videos = videos_html(page)
+    root = checkpoints if checkpoints is not None else REPO / "checkpoints"
+    cmds = report_provenance.commands(sources, trials)
+    provs = report_provenance.record_provenance(page.records)
+    cks, problems = report_provenance.used_checkpoints(trials, root, provs)
+    for p in problems:
+        warn(p)
+    curves = curves_html(report_provenance.curves(cks, page.assets))
+    prov = report_provenance.provenance_html(sources, trials, cmds, provs, cks, problems, root,
+                                             report_cmd)
     warn_html = "".join(f'<p class="warn">warning: {html.escape(n)}</p>' for n in notes)
-    src = ", ".join(html.escape(str(s)) for s in sources)
+    note = records_note(sources, trials, cmds)
+    src = ", ".join(html.escape(str(s.path)) for s in sources)
     seeds = sorted(set(trials["policy_seed"]))
+    nav = "".join(f'<a href="#{k}">{v}</a>' for k, v, on in (
+        ("tables", "Tables", True), ("figures", "Figures", True), ("trials", "Trials", True),
+        ("examples", "Example records", bool(examples)), ("videos", "Videos", bool(videos)),
+        ("curves", "Learning curves", True), ("provenance", "Provenance", True)) if on)
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
@@ -277,8 +464,9 @@ def build_html(trials: pd.DataFrame, built: dict[str, pd.DataFrame], notes: Sequ
 <h1>see-spot-run report</h1>
 <p>{len(trials)} trials from {src}; profiles {html.escape(", ".join(sorted(set(trials["profile"]))))};
 policy seeds {html.escape(", ".join(map(str, seeds)))}.</p>
-<nav><a href="#tables">Tables</a><a href="#figures">Figures</a><a href="#trials">Trials</a></nav>
+<nav>{nav}</nav>
 {warn_html}
+{note}
 <section id="tables"><h2>Tables (ours, with the paper's values in grey)</h2>
 {tabs}</section>
 <section id="figures"><h2>Figures</h2>
@@ -289,7 +477,9 @@ per method (error bars: intervals; dots: per-seed values; diamonds: the paper).<
 profiles: the fraction of runs (task x policy seed) whose success rate exceeds each threshold.
 </figcaption></figure></section>
 <section id="trials"><h2>Trials</h2>
-{trials_html(trials, out, px, thumbs)}</section>
+{trial_table}</section>
+{examples}{videos}{curves}<section id="provenance"><h2>Provenance</h2>
+{prov}</section>
 <script>{JS}</script>
 </body></html>
 """
@@ -297,10 +487,15 @@ profiles: the fraction of runs (task x policy seed) whose success rate exceeds e
 
 def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("runs_dirs", nargs="*", type=Path, help="sweep directories")
+    ap.add_argument("runs_dirs", nargs="*", type=Path,
+                    help="sweep directories, index-only folders or folders of example records")
     ap.add_argument("--trials", action="append", default=[], type=Path,
                     help="external per-trial table (.csv or .parquet); repeatable")
-    ap.add_argument("--out", type=Path, required=True, help="folder for index.html")
+    ap.add_argument("--out", type=Path, required=True,
+                    help="folder for index.html and the files it links")
+    ap.add_argument("--checkpoints", type=Path, default=None,
+                    help="the checkpoints folder (<it>/<profile>/*.json sidecars); default: the "
+                         "project's checkpoints/")
     ap.add_argument("--thumb-px", type=int, default=64, help="thumbnail width in pixels")
     ap.add_argument("--no-thumbnails", action="store_true",
                     help="skip reading the records (faster for thousands of trials)")
@@ -309,26 +504,42 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
+def out_inside_runs(out: Path, dirs: Sequence[Path]) -> str | None:
+    """Why ``out`` must not be used: inside a runs folder its copies of the records would be read
+    as trials of that folder."""
+    o = out.resolve()
+    for d in dirs:
+        if d.is_dir() and o.is_relative_to(d.resolve()):
+            return (f"--out {out} is inside the runs folder {d}, where its copies of the records "
+                    "would be read as trials; pick a folder outside it")
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = _parse(argv)
     if not 8 <= args.thumb_px <= 512:
         print(f"error: --thumb-px {args.thumb_px} is outside 8..512", file=sys.stderr)
         return 2
     dirs = list(args.runs_dirs) or ([] if args.trials else [default_runs_dir()])
+    if not (args.out.exists() and not args.out.is_dir()) and (msg := out_inside_runs(args.out, dirs)):
+        print(f"error: {msg}", file=sys.stderr)
+        return 2
     if msg := tables.output_dir_error(args.out):
         print(f"error: {msg}", file=sys.stderr)
         return 2
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", AnalysisWarning)  # warn() already wrote them to stderr
-        trials, rc = tables.load_or_explain(dirs, args.trials, args.topple_scoring)
+        trials, rc, sources = report_inputs.load(dirs, args.trials, args.topple_scoring)
         if trials is None:
             return rc
         built = tables.build_all(trials)
         note = tables.profile_warning(built)
         if note:
             warn(note)
-        page = build_html(trials, built, [note] if note else [], args.out,
-                          dirs + list(args.trials), args.thumb_px, not args.no_thumbnails)
+        page = build_html(trials, built, [note] if note else [], args.out, sources,
+                          args.thumb_px, not args.no_thumbnails, args.checkpoints,
+                          shlex.join(["python", "analysis/report.py", *argv]))
     path = args.out / "index.html"
     path.write_text(page, encoding="utf-8")
     print(f"wrote {path}", file=sys.stderr)

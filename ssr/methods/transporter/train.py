@@ -118,6 +118,13 @@ def _loss_curve(losses: list, n: int = 20) -> list[float]:
     return [round(float(c.mean()), 4) for c in np.array_split(tot, min(n, len(tot)))]
 
 
+def _make_cmd(sig: dict, profile: Profile) -> str | None:
+    """The command that trains this checkpoint again (one fold's demos; None for a mix of tasks)."""
+    from ssr.methods.transporter.agent import train_command
+
+    return train_command(sig["tasks"][0], profile.name, sig["seed"]) if len(sig["tasks"]) == 1 else None
+
+
 def _sidecar(profile: Profile, demos, sig: dict, step: int, wall: float, losses: list, n_samples: int) -> dict:
     """How the checkpoint was made: exact optimiser steps, annotated actions (demo steps used), no
     environment actions, wall time over all sessions, the demos, the config and the loss curve."""
@@ -125,7 +132,7 @@ def _sidecar(profile: Profile, demos, sig: dict, step: int, wall: float, losses:
     w = profile.world
     return dict(
         kind="transporter", method="transporter", fold=sig["tasks"][0] if len(sig["tasks"]) == 1 else None,
-        tasks=sig["tasks"],
+        tasks=sig["tasks"], make_cmd=_make_cmd(sig, profile),
         profile=profile.name, train_steps=step, annotated_actions=int(sum(len(d.steps) for d in demos)), actions=0,
         wall_time_s=round(wall, 2), s_per_step=round(wall / step, 4) if step else None, n_demos=len(demos),
         demo_seeds=sig["demo_seeds"], n_samples=n_samples, seed=sig["seed"],

@@ -427,11 +427,12 @@ def load_runs_dir(root: Path | str) -> list[dict]:
     if differ:
         warn(f"{index}: {len(differ)} row(s) disagree with their records, which were used instead "
              f"(e.g. {differ[0]}); rebuild it with `python -m ssr.sweep ...` on that out=, or delete it")
-    wrong = [(r, why) for r in rows if (why := misplaced(r))]
+    checked = [(r, misplaced(r)) for r in rows]
+    wrong = [(r, why) for r, why in checked if why]
     if wrong:
         warn(f"{root}: skipped {len(wrong)} record(s) whose summary does not match their place "
              f"(e.g. {wrong[0][0].get('path')}: {wrong[0][1]}); a record copied or moved by hand?")
-        rows = [r for r in rows if not misplaced(r)]
+        rows = [r for r, why in checked if not why]
     skipped = []
     if escaping:
         skipped.append(f"{len(escaping)} index row(s) whose path leaves {root} "

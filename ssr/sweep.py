@@ -122,9 +122,9 @@ def resolve(cfg: DictConfig) -> Job:
     """Check one job's composed config and return it typed; BadInput names what is wrong."""
     from ssr.harness import hooks
     from ssr.harness.trial import MAX_TRIALS
-    from ssr.methods import method_spec
+    from ssr.methods import method_options
     from ssr.methods.lookup import MethodError
-    from ssr.methods.options import OptionsError, typed_options
+    from ssr.methods.options import OptionsError
 
     schema: SweepCfg = typed(cfg, SweepCfg, "python -m ssr.sweep")
     check_group_names(cfg, "profile", "env")
@@ -135,7 +135,7 @@ def resolve(cfg: DictConfig) -> Job:
     if fold not in TASKS:
         raise BadInput(f"unknown fold {fold!r}; valid: {', '.join(TASKS)}, all")
     try:
-        options = typed_options(method, method_spec(method, schema.method._target_).options, schema.method.options)
+        options = method_options(method, schema.method.options, schema.method._target_)
     except (MethodError, OptionsError) as e:
         raise BadInput(str(e)) from None
     check_profile(schema.profile)
@@ -195,10 +195,11 @@ def _check_option_keys(overrides: Sequence[str]) -> None:
     picks = [o for o in parsed if o.key_or_group == "method" and o.package is None and not o.is_delete()]
     searchpath = searchpath_of(parsed)
     for method in _named(picks[-1]) if picks else [default_choice(APP.config_name, "method")]:
+        target = _yaml_target(method, searchpath)
         try:
-            check_option_keys(method, keys, _yaml_target(method, searchpath))
+            check_option_keys(method, keys, target)
         except MethodError as e:
-            if _yaml_target(method, searchpath):
+            if target:
                 raise BadInput(str(e)) from None
             # else a method only Hydra can find (pkg:// folders) or a typo: resolve() and the group check say
         except OptionsError as e:

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 
 from omegaconf import OmegaConf
 
+from ssr.core import files
 from ssr.core.config import EnvCfg, Profile
 from ssr.harness.sweeper import JobFailed
 from ssr.records.schema import RunLayout
@@ -199,9 +200,7 @@ def claim_cell(job: Job, tp: TrialPlan) -> None:
             what = diff(theirs.get("inputs"), mine["inputs"])
             raise JobFailed(f"{marker.parent} holds trials of other inputs ({what}); give each set of inputs "
                             "its own out= (or redo them with overwrite=changed)")
-        tmp = marker.with_name(f"{CELL_INPUTS}.{os.getpid()}.tmp")
-        tmp.write_text(text)
-        os.replace(tmp, marker)
+        files.write_text(marker, text)   # atomic: a reader sees one config or the other
         return
     with os.fdopen(fd, "w") as f:
         f.write(text)

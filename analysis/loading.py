@@ -414,8 +414,9 @@ def load_runs_dir(root: Path | str) -> list[dict]:
     rows, bad_lines, corrupt = [], 0, []
     if index.is_file():
         rows, bad_lines = _read_index(index)
-    escaping = [r for r in rows if not _inside(root, r.get("path"))]
-    rows = [r for r in rows if _inside(root, r.get("path"))]
+    inside = [_inside(root, r.get("path")) for r in rows]
+    escaping = [r for r, ok in zip(rows, inside) if not ok]
+    rows = [r for r, ok in zip(rows, inside) if ok]
     differ: list[str] = []
     if not index.is_file() or not index_is_fresh(root, rows, files):
         if index.is_file():
@@ -474,9 +475,6 @@ def _read_records(root: Path, files: Sequence[Path]) -> tuple[list[dict], list[s
             row["policy_seed"] = seed_of_path(rel)
         rows.append(row)
     return rows, corrupt
-
-
-IDENTITY = ("method", "fold", "policy_seed", "env", "trial")
 
 
 def misplaced(row: dict) -> str | None:

@@ -78,7 +78,8 @@ def as_spec(obj: Any, method: str, where: str):
         params = []
     options: type = MethodOptions
     if len(params) >= 5:
-        hint = typing.get_type_hints(obj).get(params[4].name) if params[4].annotation is not inspect._empty else None
+        annotated = params[4].annotation is not inspect.Parameter.empty
+        hint = typing.get_type_hints(obj).get(params[4].name) if annotated else None
         if hint is not None:
             if not (isinstance(hint, type) and is_dataclass(hint) and issubclass(hint, MethodOptions)):
                 raise MethodError(f"method {method}: the options parameter of {where} is annotated {hint!r}; "

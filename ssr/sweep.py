@@ -304,10 +304,24 @@ def _unlearned_at_seed_0(job: list[str]) -> tuple[list[str], str | None]:
                  "at policy_seed=0")
 
 
+# Mean seconds per trial of the committed cpu comparison (results/cpu/index.jsonl, wall_s, one
+# thread), by method and fold: only their ratios matter, to start the long jobs of a parallel
+# sweep first. A method not listed (one from outside the project) counts as the slowest.
+TRIAL_SECONDS = {"oracle": 0.45, "random": 0.45, "spot_q": 1.4, "transporter": 2.4, "ssr_ccd": 6.5,
+                 "ssr_l2cd": 5.8, "ssr_ccd_ft": 6.2, "ssr_l2cd_ft": 5.8}
+FOLD_WEIGHT = {"stack": 1.0, "row": 1.4, "unstack": 0.5, "vertical_square": 1.5}   # mean over methods, stack = 1
+
+
+def _expected_cost(job: Job) -> float:
+    """A job's expected run time (arbitrary units) for ``ssr.harness.sweeper.longest_first``."""
+    per_trial = TRIAL_SECONDS.get(job.method, max(TRIAL_SECONDS.values()))
+    return per_trial * FOLD_WEIGHT.get(job.fold, 1.0) * len(job.trials)
+
+
 APP = App(prog="python -m ssr.sweep", script="ssr-sweep", config_name="sweep",
           groups=("method", "fold", "profile", "env"), expands=("method", "fold"), check=resolve, label=_label,
           summary=summary_table, interrupted=_interrupted, normalize=_unlearned_at_seed_0,
-          check_overrides=_check_option_keys)
+          check_overrides=_check_option_keys, cost=_expected_cost)
 
 
 main, cli = hydra_app(APP, run_job)   # python -m ssr.sweep, ssr-sweep

@@ -81,6 +81,9 @@ def test_roundtrip_everything(trial_file, trial):
     prov = rec.metadata["provenance"]
     assert prov["checkpoints"] == {"row": "ab" * 32} and prov["git_commit"]
     assert {"numpy", "torch", "pybullet", "mcap", "rerun-sdk"} <= set(prov["packages"]) and prov["python"]
+    env = prov["environment"]
+    assert env["cpu"]["model"] and env["cpu"]["machine"] and env["cpu"]["cores"] >= 1
+    assert set(env["threads"]) >= {"OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"}
     assert rec.n_messages == N_STEPS * (2 + 2 * N_PAIRS + 4) + 2   # + a /log line per step and at the end
     assert rec.summary == SUMMARY
     for s, (st, got_step, got_dec) in enumerate(zip(trial["steps"], rec.steps, rec.decisions, strict=True)):

@@ -50,6 +50,9 @@ def test_smoke_sweep_writes_valid_records_and_resumes(tmp_path):
     assert rec.complete and rec.summary is not None and rec.steps and len(rec.steps) == rec.summary["n_actions"]
     assert rec.metadata["trial"]["seed"] == rec.summary["seed"]
     assert rec.metadata["provenance"]["git_commit"] and rec.metadata["provenance"]["torch_threads"] == 1
+    env = rec.metadata["provenance"]["environment"]          # the noise floor's environment fields
+    assert env["cpu"]["model"] and env["cpu"]["flags"] and env["threads"]["torch"] == 1
+    assert env["torch_cpu_capability"] and rec.metadata["provenance"]["packages"]["pybullet"]
     fp = rec.metadata["fingerprint"]
     assert rec.summary["fingerprint"] == fp["sha256"] and fp["inputs"]["trial_seed"] == rec.summary["seed"]
     assert len(rec.images["/live/color"]) == rec.summary["n_actions"] + 1
@@ -579,3 +582,21 @@ def test_a_live_view_that_cannot_start_is_one_line(monkeypatch, tmp_path):
     monkeypatch.setattr(hooks, "_hook", lambda *a: no_display)
     with pytest.raises(hooks.HookError, match="view=live: no display"):
         hooks.stream(tmp_path / "trial_000.mcap")
+
+
+def test_parallel_sweeps_start_the_longest_jobs_first(monkeypatch):
+    from ssr.harness import sweeper as sw
+    from ssr.sweep import _expected_cost
+
+    jobs = [types.SimpleNamespace(method=m, fold=f, trials=range(3))
+            for m, f in [("oracle", "row"), ("ssr_ccd", "unstack"), ("ssr_ccd", "vertical_square"),
+                         ("spot_q", "stack"), ("my_own", "stack")]]
+    batches = [[[f"job={i}"] for i in range(3)], [[f"job={i}"] for i in range(3, 5)]]
+    ordered = sw.longest_first(batches, jobs, _expected_cost)
+    # within each batch: SSR on vertical square (6.5 s x 1.5) before SSR on unstack (x 0.5) before the
+    # oracle; a method the table does not know counts as the slowest
+    assert ordered == [[["job=2"], ["job=1"], ["job=0"]], [["job=4"], ["job=3"]]]
+    tie = [types.SimpleNamespace(method="oracle", fold="row", trials=range(3))] * 2
+    assert sw.longest_first([[["a"], ["b"]]], tie, _expected_cost) == [[["a"], ["b"]]]   # ties keep their order
+    monkeypatch.setattr(sw.os, "cpu_count", lambda: 2)
+    assert [sw.parallel(n) for n in (None, 1, 2, -1, -2)] == [False, False, True, True, False]

@@ -2,7 +2,8 @@
 
 The *inputs* of a trial are a JSON-able dict:
 
-- ``method``: ``{"name", "options"}`` as resolved by the sweep;
+- ``method``: ``{"name", "options"}`` as resolved by the sweep, less the options of
+  :data:`OMITTED_AT_DEFAULT` that hold their default;
 - ``policy_seed``: the training seed of every learned checkpoint the method uses;
 - ``profile`` and ``env``: the resolved dataclasses (``dataclasses.asdict``);
 - ``fold``, ``trial`` and ``trial_seed`` (the seeded initial scene);
@@ -30,13 +31,25 @@ import json
 from typing import Any, Mapping
 
 FORMAT = 1
-# Built-in options that name checkpoint files to evaluate from a path (spot_q's checkpoint, SSR's
-# embedders): left out while unset, so the trials made before the options existed keep their
-# fingerprints; when set, the path is in the options and the file's sha256 in ``files``.
-PATH_OPTIONS = ("checkpoint", "embedders")
+# Built-in options added after trials were first recorded, with the value that reproduces the
+# earlier behaviour: left out of the inputs while they hold it, so the trials made before the
+# option existed keep their fingerprints. The path options (spot_q's checkpoint, SSR's embedders)
+# are among them; when set, the path is in the options and the file's sha256 in ``files``.
+OMITTED_AT_DEFAULT: dict[str, Any] = {
+    "checkpoint": None, "embedders": None,
+    # SSR's original-code switches (issue 21) and its score quantum
+    "original_code": False, "demo_history": "real", "drop_unstack_grasp": False, "test_backprop": False,
+    "score_quantum": None, "demo_set": None,
+}
 NOT_DECIDING = ("profile.eval.trials", "profile.spotq.checkpoint_every_s", "profile.spotq.threads",
                 "profile.transporter.checkpoint_every_s", "profile.transporter.threads",
                 "method.options.cache_dir")
+
+
+def _at_omitted_default(key: str, value: Any) -> bool:
+    """Whether an option holds its :data:`OMITTED_AT_DEFAULT` value (of the same type: 0 is not False)."""
+    default = OMITTED_AT_DEFAULT.get(key, ...)
+    return default is not ... and type(value) is type(default) and value == default
 
 
 def _drop(tree: dict, dotted: str) -> None:
@@ -56,7 +69,7 @@ def trial_inputs(*, method: str, options: Mapping[str, Any], policy_seed: int, p
     """The fingerprint inputs of one trial (module docstring), with :data:`NOT_DECIDING` removed."""
     from ssr.records import to_jsonable
 
-    options = {k: v for k, v in options.items() if not (k in PATH_OPTIONS and v is None)}
+    options = {k: v for k, v in options.items() if not _at_omitted_default(k, v)}
     spec = {"name": method, "options": options, **({"target": target} if target else {})}
     tree = to_jsonable({"format": FORMAT, "method": spec,
                         "policy_seed": int(policy_seed), "profile": dict(profile), "env": dict(env),

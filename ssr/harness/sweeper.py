@@ -74,6 +74,8 @@ class App:
     check_overrides(overrides): raises :class:`BadInput` for overrides the app explains better than
       Hydra's composition error would (the sweep: a ``method.options`` key the method lacks, with
       the valid keys); run before composing, on the command line and on every job.
+    cost(job) -> float: a checked job's expected run time in any unit. When given and the launcher
+      runs jobs in parallel, each batch is started longest first (:func:`longest_first`).
     """
 
     prog: str
@@ -87,6 +89,7 @@ class App:
     script: str | None = None
     normalize: Callable[[list[str]], tuple[list[str], str | None]] | None = None
     check_overrides: Callable[[Sequence[str]], None] | None = None
+    cost: Callable[[Any], float] | None = None
 
 
 def check_name(key: str, value: str, valid: Sequence[str], prog: str) -> None:
@@ -474,14 +477,39 @@ def _check_n_jobs(n_jobs: Any) -> None:
         fail(f"hydra.launcher.n_jobs={n_jobs}: give 1 or more parallel jobs, or -1 (all {cpus} CPUs) .. -{cpus}")
 
 
+def longest_first(batches: Sequence[Sequence[list[str]]], checked: Sequence[Any],
+                  cost: Callable[[Any], float]) -> list[list[list[str]]]:
+    """Each batch's jobs by descending ``cost`` of their checked form (``checked`` lists the jobs of
+    every batch in order), ties in their given order. With jobs of unequal length on a few workers,
+    starting the long ones first leaves a short tail instead of one long job running alone."""
+    out, k = [], 0
+    for batch in batches:
+        costs = [cost(job) for job in checked[k:k + len(batch)]]
+        order = sorted(range(len(batch)), key=lambda i: -costs[i])
+        out.append([batch[i] for i in order])
+        k += len(batch)
+    return out
+
+
+def parallel(n_jobs: int | None) -> bool:
+    """Whether a launcher with this (checked) ``hydra.launcher.n_jobs`` runs jobs side by side; None:
+    a launcher without workers. Negative values count back from every CPU, as joblib's do."""
+    if n_jobs is None:
+        return False
+    return (n_jobs if n_jobs > 0 else (os.cpu_count() or 1) + 1 + n_jobs) > 1
+
+
 def sweep(sweeper: Any, arguments: List[str]) -> Any:
     """``SSRSweeper.sweep`` (hydra_plugins/ssr_sweeper): ``sweeper`` is a configured BasicSweeper
     with ``app`` set (its ``hydra.sweeper.app``)."""
     app = load_app(sweeper.app)
-    _check_n_jobs(OmegaConf.select(sweeper.config, "hydra.launcher.n_jobs"))
+    n_jobs = OmegaConf.select(sweeper.config, "hydra.launcher.n_jobs")
+    _check_n_jobs(n_jobs)
     searchpath = [str(p) for p in (OmegaConf.select(sweeper.config, "hydra.searchpath") or [])]
     batches = job_list(sweeper._parse_config() + list(arguments), app, sweeper.max_batch_size, searchpath)
     checked = _check_jobs(sweeper, app, [j for b in batches for j in b])
+    if app.cost is not None and parallel(n_jobs):
+        batches = longest_first(batches, checked, app.cost)
     sweep_dir = Path(sweeper.config.hydra.sweep.dir)
     sweep_dir.mkdir(parents=True, exist_ok=True)
     OmegaConf.save(sweeper.config, sweep_dir / "multirun.yaml")

@@ -29,17 +29,35 @@ is one ``register(Metric(...))``. Here: success (Wilson with one seed), action e
 Intervals over training runs (:func:`seed_bootstrap`): the data are strata (tasks) of policy
 seeds of trials, and trial i of a task is the same scene for every seed (seeds and scenes are
 crossed factors). The estimate is the mean over strata of the mean over seeds of each seed's
-ratio. The interval is a stratified crossed ("pigeonhole", Owen 2007) bootstrap, percentile
-method: in each task the seeds are drawn with replacement and, independently, the scene indices,
-and every drawn seed is scored on the same drawn scenes. Resampling trials separately inside
-each seed would treat one hard scene as three independent trials and make the interval too
-narrow; the crossed draw keeps scene difficulty shared, and is slightly conservative. With one
-seed per stratum it is scipy's one-level BCa bootstrap over trials (stratified by task), as
-before seeds existed. Neither ``scipy.stats.bootstrap`` nor rliable resamples crossed factors
+ratio. The interval is a crossed ("pigeonhole", Owen 2007) bootstrap, percentile method: the
+scene indices are drawn with replacement in each task (a task's scenes are its own), the policy
+seeds are drawn with replacement once per resample and shared by every task, and every drawn
+seed is scored on the drawn scenes. Resampling trials separately inside each seed would treat
+one hard scene as three independent trials and make the interval too narrow; the crossed draw
+keeps scene difficulty shared, and is slightly conservative.
+
+Why one seed draw for every task: seed k of a method is one training campaign, and its tasks
+are not independent runs. SSR's fold t at seed k matches with the ``spotq-<task>-s<k>``
+checkpoints of the other three tasks, so every fold of seed k shares checkpoints (and the
+fine-tuned SSR-CCD-ft starts from them); TransporterNet's seed k seeds torch with k in every
+fold, so its folds share their initial weights and sampling stream. SPOT-Q's runs are seeded
+per task and are the closest to independent, but they are the very checkpoints SSR shares. The
+joint draw is right whatever the dependence: its spread is the per-task spread plus the
+tasks' covariance over seeds, which is zero on average when the runs are independent, whereas
+drawing seeds per task (the earlier rule, ``joint_seeds=False``) drops that covariance and is
+too narrow when a seed is good or bad on every task at once (SSR-CCD in results/cpu: per-seed
+averages with SD 0.071, against 0.053 were its tasks independent). So every method gets the
+joint draw, one rule for every row. Seeds are matched across tasks by their label (the policy
+seed); a task that ran none of a replicate's drawn seeds leaves that replicate out, as a
+stratum left empty does. With three seeds there are only 10 distinct seed draws, so the
+interval is coarse (see the README's Results). With one seed per stratum it is scipy's
+one-level BCa bootstrap over trials (stratified by task), as before seeds existed. Neither
+``scipy.stats.bootstrap`` nor rliable resamples crossed factors
 (rliable's ``StratifiedBootstrap`` resamples runs only, never the episodes inside a run; it is
 not installed and its last release, 1.2.0 of 2024, pulls arch, statsmodels, seaborn and absl),
 so the crossed draw is done here with numpy. Resamples use a fixed seed, so tables are
-reproducible to the byte.
+reproducible to the byte; the draw order (the first task's scenes, then the seeds, then the
+other tasks' scenes) keeps every one-task cell's interval as it was under the per-task rule.
 
 Paired tests over several seeds (:func:`clustered_sign_test`): the pairs (seed, scene) of one
 scene are not independent, so the unit is the scene: d_i = (seeds where A alone succeeded) -
@@ -240,6 +258,26 @@ def mcnemar_exact(a_success: Sequence[bool], b_success: Sequence[bool]) -> tuple
     return b01, b10, p
 
 
+def paired_difference_interval(b01: int, b10: int, n: int, confidence: float = 0.95
+                               ) -> tuple[float, float, float]:
+    """(difference, low, high) of two paired success rates, B's minus A's, as fractions.
+
+    b01: pairs where only B succeeded, b10: only A; n: every pair. The difference is
+    (b01 - b10) / n; the interval is exact given the m = b01 + b10 discordant pairs: the
+    Clopper-Pearson interval [t_lo, t_hi] of B's share b01 / m, as m / n * (2 t - 1). It is the
+    interval that inverts :func:`mcnemar_exact`, so it excludes 0 exactly when that p is below
+    1 - confidence. With no discordant pair it is (0, 0, 0).
+    """
+    if min(b01, b10) < 0 or b01 + b10 > n:
+        raise ValueError(f"paired counts need 0 <= b01, b10 and b01 + b10 <= n; got {b01}, {b10}, "
+                         f"n={n}")
+    m = b01 + b10
+    if m == 0:
+        return 0.0, 0.0, 0.0
+    ci = binomtest(b01, m).proportion_ci(confidence, method="exact")
+    return (b01 - b10) / n, m / n * (2 * ci.low - 1), m / n * (2 * ci.high - 1)
+
+
 def clustered_sign_test(diffs: Sequence[int]) -> float:
     """Exact two-sided sign-flip test of sum(diffs) = 0 with each scene as one unit.
 
@@ -379,23 +417,28 @@ def align_by_scene(per_seed: Sequence[tuple[Sequence[int], Terms]]) -> list[Term
 
 
 def seed_bootstrap(strata: Strata, confidence: float = 0.95, n_resamples: int = N_RESAMPLES,
-                   seed: int = BOOTSTRAP_SEED) -> tuple[float, float, float, float]:
+                   seed: int = BOOTSTRAP_SEED, seed_labels: Sequence[Sequence[int]] | None = None,
+                   joint_seeds: bool = True) -> tuple[float, float, float, float]:
     """(estimate, low, high, standard error) of :func:`seed_estimate` (module docstring).
 
     strata[t][s] = (num, den) of task t's policy seed s, (N_t,) each and aligned by scene
     (:func:`metric_cells`, :func:`align_by_scene`); den 0 marks a trial that does not count.
-    One seed per stratum: one-level BCa over each stratum's counting trials (percentile when
-    BCa is degenerate). Otherwise the crossed percentile bootstrap: per stratum, seeds and
-    scenes are drawn independently with replacement and every drawn seed is scored on the drawn
-    scenes. A drawn seed with no counting trial among the drawn scenes (recovery) is left out of
-    that replicate's seed mean; a replicate where that leaves a stratum empty is dropped. When
-    nothing can be resampled (one trial everywhere) the bounds and SE are NaN.
-    low <= estimate <= high always holds (clamped).
+    seed_labels[t][s]: the policy seed of strata[t][s] (None: its position s, i.e. the s-th
+    seed of every task is one training campaign). One seed per stratum: one-level BCa over each
+    stratum's counting trials (percentile when BCa is degenerate). Otherwise the crossed
+    percentile bootstrap: per stratum the scenes are drawn with replacement; the seeds are drawn
+    once per replicate over every label and shared by the strata (``joint_seeds``; False: drawn
+    per stratum, the earlier rule), and every drawn seed is scored on the drawn scenes. A drawn
+    seed with no counting trial among the drawn scenes (recovery) is left out of that
+    replicate's seed mean; a replicate where that, or a stratum that ran none of the drawn
+    seeds, leaves a stratum empty is dropped. When nothing can be resampled (one trial
+    everywhere) the bounds and SE are NaN. low <= estimate <= high always holds (clamped).
     """
     cubes = _check_strata(strata)
+    labels = _check_labels(cubes, seed_labels)
     est = seed_estimate(strata)
     if any(c.shape[1] > 1 for c in cubes):
-        return _crossed_bootstrap(cubes, est, confidence, n_resamples, seed)
+        return _crossed_bootstrap(cubes, labels, est, confidence, n_resamples, seed, joint_seeds)
     terms = [counting(c[0, 0], c[1, 0]) for c in cubes]
     varied = [t for t, (n, _) in enumerate(terms) if n.size > 1]
     if not varied:  # single trials: nothing to resample
@@ -421,16 +464,39 @@ def seed_bootstrap(strata: Strata, confidence: float = 0.95, n_resamples: int = 
     return est, min(lo, est), max(hi, est), float(res.standard_error)
 
 
-def _crossed_bootstrap(cubes: list[np.ndarray], est: float, confidence: float, n_resamples: int,
-                       seed: int) -> tuple[float, float, float, float]:
+def _check_labels(cubes: list[np.ndarray], seed_labels: Sequence[Sequence[int]] | None
+                  ) -> list[list[int]]:
+    """Each stratum's seed labels (default: positions), one distinct label per seed."""
+    if seed_labels is None:
+        return [list(range(c.shape[1])) for c in cubes]
+    labels = [[int(s) for s in own] for own in seed_labels]
+    if len(labels) != len(cubes):
+        raise ValueError(f"seed_labels has {len(labels)} strata, the data {len(cubes)}")
+    for t, (own, cube) in enumerate(zip(labels, cubes)):
+        if len(own) != cube.shape[1] or len(set(own)) != len(own):
+            raise ValueError(f"stratum {t}: seed_labels must name each of its {cube.shape[1]} "
+                             f"seeds once; got {own}")
+    return labels
+
+
+def _crossed_bootstrap(cubes: list[np.ndarray], labels: list[list[int]], est: float,
+                       confidence: float, n_resamples: int, seed: int, joint_seeds: bool
+                       ) -> tuple[float, float, float, float]:
     """The several-seed branch of :func:`seed_bootstrap`; cubes[t] is (2, seeds, scenes)."""
     rng = np.random.default_rng(seed)
+    pool = sorted({s for own in labels for s in own})  # every policy seed of the cell
+    shared = None  # (B, len(pool)): the joint draw, made after the first stratum's scenes
     total = np.zeros(n_resamples)
-    for cube in cubes:
+    for cube, own in zip(cubes, labels):
         num, den = cube  # (S, N) each
         n_seeds, n_scenes = num.shape
         scene_counts = rng.multinomial(n_scenes, np.full(n_scenes, 1 / n_scenes), n_resamples)
-        seed_counts = rng.multinomial(n_seeds, np.full(n_seeds, 1 / n_seeds), n_resamples)
+        if not joint_seeds:
+            seed_counts = rng.multinomial(n_seeds, np.full(n_seeds, 1 / n_seeds), n_resamples)
+        else:
+            if shared is None:
+                shared = rng.multinomial(len(pool), np.full(len(pool), 1 / len(pool)), n_resamples)
+            seed_counts = shared[:, [pool.index(s) for s in own]]
         dsum = scene_counts @ den.T  # (B, S): each seed's denominator on the drawn scenes
         counts = dsum > 0
         vals = np.divide(scene_counts @ num.T, dsum, out=np.zeros_like(dsum), where=counts)
@@ -477,15 +543,16 @@ def several_seeds(cell: Cell) -> bool:
     return any(len(seeds) > 1 for seeds in cell.values())
 
 
-def _bootstrap(strata: Strata) -> Estimate:
-    return seed_bootstrap(strata) if strata else NO_ESTIMATE
+def _bootstrap(metric: "Metric", cell: Cell) -> Estimate:
+    strata, labels = metric.labelled_strata(cell)
+    return seed_bootstrap(strata, seed_labels=labels) if strata else NO_ESTIMATE
 
 
 def bootstrap_estimate(metric: "Metric", cell: Cell) -> Estimate:
     """:func:`seed_bootstrap` of the metric's strata (:meth:`Metric.strata`): the one-level BCa
     over trials with one seed, the crossed seed x scene bootstrap with several. NaN throughout
     where the metric is defined for no task."""
-    return _bootstrap(metric.strata(cell))
+    return _bootstrap(metric, cell)
 
 
 def wilson_estimate(metric: "Metric", cell: Cell) -> Estimate:
@@ -509,7 +576,7 @@ def cell_wilson_estimate(metric: "Metric", cell: Cell) -> Estimate:
 def _wilson(metric: "Metric", cell: Cell, averages: bool) -> Estimate:
     strata = metric.strata(cell)
     if not strata or several_seeds(cell) or (len(cell) > 1 and not averages):
-        return _bootstrap(strata)
+        return _bootstrap(metric, cell)
     num, den = (np.concatenate(x) for x in zip(*(counting(*seeds[0]) for seeds in strata)))
     if not (np.isin(num, (0, 1)).all() and np.isin(den, (0, 1)).all()):
         raise ValueError(f"{metric.name}: a Wilson interval needs num and den of 0 or 1 per trial")
@@ -526,7 +593,7 @@ def se_estimate(metric: "Metric", cell: Cell) -> Estimate:
     """
     strata = metric.strata(cell)
     if not strata or several_seeds(cell):
-        return _bootstrap(strata)
+        return _bootstrap(metric, cell)
     se = []
     for task, seeds in cell.items():
         for trials in seeds.values():
@@ -604,13 +671,19 @@ class Metric:
     def strata(self, cell: Cell) -> list[list[Terms]]:
         """strata[t][s]: the terms of each task's seeds where the metric is defined, aligned by
         trial (scene, :func:`align_by_scene`); tasks where no seed has it are left out."""
-        out = []
+        return self.labelled_strata(cell)[0]
+
+    def labelled_strata(self, cell: Cell) -> tuple[list[list[Terms]], list[list[int]]]:
+        """(:meth:`strata`, labels): labels[t][s] is the policy seed of strata[t][s], so that
+        :func:`seed_bootstrap` draws seed k of every task together."""
+        out, labels = [], []
         for task, seeds in cell.items():
-            have = [(trials["trial"], terms) for trials in seeds.values()
+            have = [(s, trials["trial"], terms) for s, trials in seeds.items()
                     if (terms := self(trials, task)) is not None]
             if have:
-                out.append(align_by_scene(have))
-        return out
+                out.append(align_by_scene([(idx, terms) for _, idx, terms in have]))
+                labels.append([int(s) for s, _, _ in have])
+        return out, labels
 
     def seed_values(self, cell: Cell) -> dict[int, float | None]:
         """{seed: the mean over the tasks it ran of its ratio} for every seed of the cell, in

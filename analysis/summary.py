@@ -13,8 +13,9 @@ tasks. Either may hold several policy seeds (training runs). Values (``analysis.
   reversed trials in a cell, so it gets their Wilson interval there (a bootstrap collapses to
   [0, 0] at 0 of 7); an average's recovery (a mean of per-task ratios) gets the bootstrap.
 - Several seeds: every rate metric gets the crossed seed x scene bootstrap (trial i is the same
-  scene for every seed, so each seed's trials are aligned by trial index), and progress_se is
-  that bootstrap's standard error.
+  scene for every seed, so each seed's trials are aligned by trial index; an average draws each
+  replicate's seeds once for all its tasks, since seed k is one training campaign:
+  ``metrics.seed_bootstrap``), and progress_se is that bootstrap's standard error.
 - ``seed_values``: {seed: {metric: value}} (an average's per-seed value averages the tasks that
   seed ran); ``seed_sd``: {metric: SD over seeds} (None with one seed). ``seeds``: how many.
 - Recovery averages the tasks (and seeds) that have one; it is NaN when none has.

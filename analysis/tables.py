@@ -2,7 +2,7 @@
 
     python analysis/tables.py [RUNS_DIR ...] [--trials FILE] [--format markdown|latex|csv|json]
                               [--out DIR] [--topple-scoring original|project] [--compare A,B ...]
-                              [--columns count,rate,interval,paper,diff,sd]
+                              [--columns count,rate,interval,paper,diff,sd] [--waterfall FILE|none]
 
 RUNS_DIR defaults to runs/latest if it exists, else runs/. Table 2: per task x method x env;
 Table 4: per method x env, averaged over tasks, split into results and costs; Table 5: SSR-CCD
@@ -30,8 +30,11 @@ keep the raw values (analysis/loading.py, docs/original_protocol.md).
 
 Output goes to stdout only; --out DIR also writes the tables there (one file per table, and all
 of them in tables.<ext>; csv: one tidy long table), figure6.png and profiles.png (and each figure
-as PDF). --format latex writes paper-ready tables (analysis/latex.py); --columns chooses which
-parts of each metric they show.
+as PDF), and waterfall.md / waterfall.png (analysis/waterfall.py: the paper's success to ours,
+one measured switch at a time) when the tables hold a method of the waterfall's manifest on its
+profile (--waterfall: another manifest, or none; default results/switches/waterfall.yaml).
+--format latex writes paper-ready tables (analysis/latex.py); --columns chooses which parts of
+each metric they show.
 """
 from __future__ import annotations
 
@@ -44,7 +47,7 @@ from typing import Iterable, Sequence
 
 import pandas as pd
 
-from analysis import latex, metrics, orderings, paper, render, summary
+from analysis import latex, metrics, orderings, paper, render, summary, waterfall
 from analysis.loading import (
     DEFAULT_SCORING,
     UNKNOWN_PROFILE,
@@ -300,7 +303,25 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--columns", metavar="PARTS", help="--format latex: the parts of each metric "
                     f"shown, comma-separated, of {','.join(latex.PARTS)} (default "
                     f"{','.join(latex.DEFAULT_PARTS)})")
+    ap.add_argument("--waterfall", metavar="FILE", help="with --out: the manifest of waterfall.md "
+                    "and .png (default: this repository's results/switches/waterfall.yaml when "
+                    "present); none: write no waterfall")
     return ap.parse_args(argv)
+
+
+def waterfall_manifest(arg: str | None) -> tuple[Path | None, str | None]:
+    """(the manifest to draw, None), (None, None) for none, or (None, a one-line reason)."""
+    if arg == "none":
+        return None, None
+    path = waterfall.MANIFEST if arg is None else Path(arg)
+    if not path.is_file():
+        return None, (None if arg is None else f"--waterfall {arg}: no such file; give a manifest "
+                      f"such as {waterfall.MANIFEST}, or none")
+    try:
+        waterfall.load_manifest(path)
+    except waterfall.ManifestError as e:
+        return None, f"--waterfall: {e}"
+    return path, None
 
 
 def output_dir_error(out: Path) -> str | None:
@@ -353,6 +374,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         parts, msg = latex.parse_parts(args.columns)
         if msg:
             return _error(msg)
+    manifest, msg = waterfall_manifest(args.waterfall)
+    if msg:
+        return _error(msg)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", AnalysisWarning)  # warn() already wrote them to stderr
         trials, rc = load_or_explain(dirs, args.trials, args.topple_scoring)
@@ -377,6 +401,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         written = render.write_files(tables, args.format, args.out, text, parts)
         from analysis.figure import write_figures
         written += write_figures(tables["table4"], summary.run_scores(trials), args.out)
+        if manifest is not None:
+            written += waterfall.write_waterfall(tables["table4"], args.out, manifest)
         for path in written:
             print(f"wrote {path}", file=sys.stderr)
     return 0

@@ -398,3 +398,84 @@ def test_a_topple_earns_no_progress() -> None:
     # The project rule needs end_reason (the default, original rule does not: tests/test_protocol_original.py)
     assert validate_trials(rows.drop(columns=["end_reason"]), topple_scoring="project"
                            )["max_progress"].tolist() == [4, 2, 4]
+
+
+# --- seeds drawn jointly across tasks (issue 21) ---------------------------------------------
+def _tasks(rates_per_seed: list[list[int]], n: int = 50) -> list[list[M.Terms]]:
+    """strata[t][s]: seed s solves rates_per_seed[s][t] of task t's n scenes."""
+    return [[_seed(k[t], n) for k in rates_per_seed] for t in range(len(rates_per_seed[0]))]
+
+
+def test_joint_seed_draw_widens_when_a_seed_is_good_on_every_task() -> None:
+    # Four tasks, three training campaigns: seed 0 solves 45 of 50 scenes on every task, seed 1
+    # 25, seed 2 5 (SSR's seed k shares its checkpoints across folds, so this is what shared
+    # seeds look like). Drawing seeds per task averages four independent draws and shrinks the
+    # seed spread by about half; one draw shared by the tasks keeps it.
+    strata = _tasks([[45] * 4, [25] * 4, [5] * 4])
+    joint = M.seed_bootstrap(strata)
+    per_task = M.seed_bootstrap(strata, joint_seeds=False)
+    assert joint[0] == per_task[0] == pytest.approx(0.5)
+    assert joint[2] - joint[1] > 1.6 * (per_task[2] - per_task[1])
+    assert joint[3] > 1.6 * per_task[3]
+    # Seeds that trade off between tasks (each good on one task only) average out: the joint
+    # draw is narrower, the per-task draw cannot see it.
+    traded = _tasks([[45, 5, 25, 25], [5, 45, 25, 25], [25, 25, 45, 5]])
+    assert (M.seed_bootstrap(traded)[2] - M.seed_bootstrap(traded)[1]
+            < M.seed_bootstrap(traded, joint_seeds=False)[2]
+            - M.seed_bootstrap(traded, joint_seeds=False)[1])
+
+
+def test_joint_draw_matches_seeds_by_label_and_keeps_one_task_cells() -> None:
+    strata = _tasks([[45, 40], [25, 20], [5, 10]])
+    base = M.seed_bootstrap(strata)
+    # Task 1 lists its seeds in another order: the labels put seed k of both tasks together.
+    shuffled = [strata[0], [strata[1][2], strata[1][0], strata[1][1]]]
+    again = M.seed_bootstrap(shuffled, seed_labels=[[0, 1, 2], [2, 0, 1]])
+    assert again == pytest.approx(base, abs=1e-12)
+    assert M.seed_bootstrap(shuffled) != pytest.approx(base, abs=1e-6)  # by position: other pairs
+    # A task without seed 2 (e.g. recovery undefined there): still an interval around the estimate.
+    est, lo, hi, _ = M.seed_bootstrap([strata[0], strata[1][:2]], seed_labels=[[0, 1, 2], [0, 1]])
+    assert lo <= est <= hi
+    # One task: the joint and the per-task draw are the same draw (Table 2's cells unchanged).
+    assert M.seed_bootstrap([strata[0]]) == M.seed_bootstrap([strata[0]], joint_seeds=False)
+    with pytest.raises(ValueError, match="seed_labels"):
+        M.seed_bootstrap(strata, seed_labels=[[0, 1, 2], [0, 0, 1]])
+    with pytest.raises(ValueError, match="seed_labels"):
+        M.seed_bootstrap(strata, seed_labels=[[0, 1, 2]])
+
+
+def test_table4_average_draws_seeds_jointly() -> None:
+    # The same hand-built table through the summaries: a seed good on both tasks at once.
+    rows = []
+    for task in ("stack", "row"):
+        for s, k in ((0, 18), (1, 10), (2, 2)):
+            rows += [trial("ssr_ccd", task, [1, 2, 3, 4] if t < k else [1, 2, 1, 2], t < k, t,
+                           policy_seed=s) for t in range(20)]
+    avg = S.average_over_tasks(validate_trials(pd.DataFrame(rows)))
+    cell = {t: {s: {"success": [i < k for i in range(20)], "trial": list(range(20))}
+                for s, k in ((0, 18), (1, 10), (2, 2))} for t in ("stack", "row")}
+    strata, labels = M.SUCCESS.labelled_strata(cell)
+    assert labels == [[0, 1, 2], [0, 1, 2]]
+    assert (avg["success_ci_low"], avg["success_ci_high"]) == pytest.approx(
+        M.seed_bootstrap(strata)[1:3])
+    narrow = M.seed_bootstrap(strata, joint_seeds=False)
+    assert avg["success_ci_high"] - avg["success_ci_low"] > 1.2 * (narrow[2] - narrow[1])
+
+
+def test_paired_difference_interval_inverts_exact_mcnemar() -> None:
+    from scipy.stats import binomtest
+    # results/switches: default 128 -> uniform release 115 of 200, 26 switched-only, 39 default-only.
+    d, lo, hi = M.paired_difference_interval(26, 39, 200)
+    ci = binomtest(26, 65).proportion_ci(0.95, method="exact")
+    assert d == pytest.approx(-0.065)
+    assert (lo, hi) == pytest.approx((65 / 200 * (2 * ci.low - 1), 65 / 200 * (2 * ci.high - 1)))
+    assert lo < 0 < hi and M.mcnemar_exact([True] * 39 + [False] * 26,
+                                           [False] * 39 + [True] * 26)[2] > 0.05
+    # It excludes 0 exactly when the exact McNemar p is below 0.05.
+    for b01, b10 in ((10, 30), (23, 49), (14, 26), (15, 28), (0, 6), (6, 0)):
+        _, lo, hi = M.paired_difference_interval(b01, b10, 200)
+        p = float(binomtest(b01, b01 + b10, 0.5).pvalue)
+        assert (lo > 0 or hi < 0) == (p < 0.05), (b01, b10, p, lo, hi)
+    assert M.paired_difference_interval(0, 0, 200) == (0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="paired counts"):
+        M.paired_difference_interval(150, 60, 200)

@@ -660,7 +660,22 @@ def test_committed_cpu_results_still_build(tmp_path, capsys) -> None:
                 assert ours[key(r)][m] == pytest.approx(r[m], abs=1e-12), (name, key(r), m)
     assert sorted(os.listdir(tmp_path)) == sorted(
         ["tables.json", "table2.json", "table4.json", "table5.json", "comparisons.json", "orderings.json",
-         "figure6.png", "profiles.png", "figure6.pdf", "profiles.pdf"])
+         "figure6.png", "profiles.png", "figure6.pdf", "profiles.pdf", "waterfall.md",
+         "waterfall.png"])
+
+
+def test_committed_table4_draws_seeds_jointly() -> None:
+    """results/cpu/table4.json is today's rule: one seed draw shared by the four tasks (issue 21).
+    SSR-CCD's seeds are good or bad on every task at once (per-seed averages 57 / 66 / 52 %), so
+    its interval is wider than a per-task draw's [0.522, 0.652]."""
+    committed = {r["method"]: r for r in json.loads((REPO / "results" / "cpu" / "table4.json")
+                                                    .read_text()) if r["env"] == "sim"}
+    trials = loading.load_trials([REPO / "results" / "cpu"])
+    ccd = trials[(trials["method"] == "ssr_ccd") & (trials["env"] == "sim")]
+    avg = summary.average_over_tasks(ccd)
+    for c in ("success_rate", "success_ci_low", "success_ci_high", "progress_se"):
+        assert avg[c] == pytest.approx(committed["ssr_ccd"][c], abs=1e-12), c
+    assert (avg["success_ci_low"], avg["success_ci_high"]) == pytest.approx((0.51, 0.67), abs=1e-9)
 
 
 def test_tie_rate_pools_tied_over_pair_decisions():

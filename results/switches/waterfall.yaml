@@ -1,0 +1,80 @@
+# The steps of the waterfall from the paper's Table 4 success to ours (analysis/waterfall.py;
+# written by `python analysis/tables.py results/cpu --out results/cpu` as waterfall.md / .png).
+#
+# A step is one setting where the committed tables (results/cpu: the protocol before four rules
+# were restored, policy seeds 0-2) differ from the paper's benchmark or the original code. Its
+# effect is measured by two seed-0 sweeps in this folder that differ in that setting only:
+#   base:   the folder of the cpu default (results/switches/<base>/index.jsonl)
+#   switch: the folder of the same sweep with the setting flipped
+#   paper:  which of the two runs has the paper's / original's setting (base or switch)
+# A step whose folder is missing is "not measured" (no bar); `quoted` (method: text) gives the
+# README's number of a run whose index is not committed (no bar either); a step without folders
+# has no switch.
+# `methods` limits a step to some methods (default: every method below).
+# Update the steps when results/cpu is made again: a restored rule then stops being a difference.
+profile: cpu
+methods: [ssr_ccd, ssr_l2cd, transporter]
+null_runs:       # base folder -> the same sweep run again (the noise floor)
+  default_seed0: null_seed0
+steps:
+  - name: action grid
+    why: "64 px (7 mm) x 8 rotations here; 224 px (2 mm) x 16 in the paper"
+    base: default_seed0
+    switch: grid_224
+    paper: switch
+    note: needs policies retrained on the paper's grid
+  - name: trunk, optimiser, budget
+    why: "small FCN, Adam, 10k training actions here; DenseNet-121, SGD, 40k in the paper"
+    base: default_seed0
+    switch: profile_paper
+    paper: switch
+    note: needs the GPU profile, profile=paper, and its policies
+  - name: robot and simulator
+    why: floating parallel-jaw gripper in PyBullet here; UR5 + RG2 in V-REP in the paper
+    paper: switch
+    note: no arm model here
+  - name: demonstrations
+    why: scripted oracle demos here; a person clicking in the paper
+    base: default_seed0
+    switch: clicked_demos
+    paper: switch
+  - name: CCD reference
+    why: "CCD from the demo action a_d (paper, Alg. 2); the original code measured it from the test match"
+    base: default_seed0
+    switch: ccd_test_match
+    paper: switch
+    methods: [ssr_ccd]
+    quoted:
+      ssr_ccd: "115 -> 89 of 200, p = 0.003 (+23 / -49), from results/cpu seed 0: ours - original = +13.0 pp"
+  - name: distance smoothing
+    why: "none here (the paper's text); the original code blurred each distance map (sigma 3 px at 2 mm)"
+    base: default_seed0
+    switch: smooth_6mm
+    paper: switch
+    methods: [ssr_ccd, ssr_l2cd]
+    quoted:
+      ssr_ccd: "115 -> 126 of 200, p = 0.22 (+39 / -28), from results/cpu seed 0: ours - original = -5.5 pp"
+  - name: TransporterNet world
+    why: the shared parallel-jaw world here; ravens with suction and changed friction in the paper
+    paper: switch
+    methods: [transporter]
+    note: one world for every method
+  - name: place release height
+    why: "results/cpu let every block go 1.2 cm up; the original 5 cm (stack, vertical square) or 1 cm"
+    base: default_seed0
+    switch: uniform_release
+    paper: base
+  - name: test-scene redraws
+    why: results/cpu redrew test scenes that started above progress 1; the original does not
+    base: default_seed0
+    switch: redraw_started
+    paper: base
+    note: "redraws change row and vertical-square scenes: pairs share a seed, not a scene"
+  - name: no-change count
+    why: results/cpu counted every action toward no_change; the original only grasps
+    base: default_seed0
+    switch: no_change_all
+    paper: base
+notes:
+  - "Not steps (ours = the original code's): the SPOT-Q masks, the CCD tie-break (first pair), per-block tower yaws, dropped test-scene starts, the no-change cut-off."
+  - "Progress scoring (--topple-scoring) changes progress only, never success: no step here."

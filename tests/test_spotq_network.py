@@ -159,3 +159,26 @@ def test_densenet121_structure_and_weight_loading(tmp_path):
         DenseNet121Trunk(str(path))
     with pytest.raises(FileNotFoundError, match="never downloaded"):
         DenseNet121Trunk(str(tmp_path / "missing.pth"))
+
+
+@pytest.mark.parametrize("px,zoom,stride", [(64, 1, 4), (96, 1, 4), (48, 1, 4), (16, 1, 4), (224, 2, 32), (32, 2, 32)])
+def test_upsampling_only_the_cropped_cells_is_bit_identical(px, zoom, stride):
+    """QNetwork._to_pixels upsamples just the low-resolution rows its centre crop reads."""
+    import types
+
+    import torch.nn.functional as F
+
+    from ssr.methods.spotq.network import low_res_crop, padded_side
+
+    side = padded_side(px, zoom, stride)
+    low, up, crop = side // stride, stride // zoom, (side // zoom - px) // 2
+    if (side // zoom - px) % 2:
+        pytest.skip("not a shape QNetwork accepts (asymmetric padding)")
+    x = torch.randn(3, 5, low, low, generator=torch.Generator().manual_seed(px))
+    want = F.interpolate(x, scale_factor=up, mode="bilinear", align_corners=False)[:, :, crop:crop + px, crop:crop + px]
+    net = types.SimpleNamespace(_low_rows=low_res_crop(crop, px, up, low), upsample=up, px=px, crop=crop)
+    got = QNetwork._to_pixels(net, x)
+    assert got.shape == want.shape and torch.equal(got, want)
+    lo, hi, _ = net._low_rows
+    if px in (64, 96, 224):                             # the cpu grid and the grid study's: fewer rows upsampled
+        assert hi - lo < low

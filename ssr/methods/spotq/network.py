@@ -115,6 +115,31 @@ class PrimitiveNet(nn.Module):
         return self.head(torch.cat([self.color_trunk(color), self.depth_trunk(depth)], dim=1))
 
 
+def low_res_crop(crop: int, px: int, upsample: int, low_side: int) -> tuple[int, int, int]:
+    """(lo, hi, k) for ``QNetwork._to_pixels``: the low-resolution rows lo:hi (of ``low_side``)
+    that the centre crop [crop, crop + px) of the x``upsample`` bilinear map reads (its taps plus
+    one cell each side), and the crop's offset k in the upsampled lo:hi block. Falls back to every
+    row (0, low_side, crop) unless :func:`_crop_is_exact` holds for the shape on this machine."""
+    lo = max(0, crop // upsample - 1)
+    hi = min(low_side, -(-(crop + px) // upsample) + 1)
+    if (lo, hi) != (0, low_side) and not _crop_is_exact(lo, hi, crop, px, upsample, low_side):
+        lo, hi = 0, low_side
+    return lo, hi, crop - lo * upsample
+
+
+@functools.lru_cache(maxsize=None)
+def _crop_is_exact(lo: int, hi: int, crop: int, px: int, upsample: int, low_side: int, channels: int = ASE_DIM) -> bool:
+    """Whether upsampling rows lo:hi only gives the full upsample's crop bit for bit, tried once
+    per shape on a random map. In exact arithmetic it always does; torch's CPU kernel rounds some
+    output heights differently (seen at 48 px: ~1 ulp), so the shortcut is only taken where it is
+    exact here."""
+    x = torch.randn(1, channels, low_side, low_side, generator=torch.Generator().manual_seed(0))
+    full = F.interpolate(x, scale_factor=upsample, mode="bilinear", align_corners=False)[:, :, crop:crop + px]
+    part = F.interpolate(x[:, :, lo:hi], scale_factor=upsample, mode="bilinear", align_corners=False)
+    k = crop - lo * upsample
+    return torch.equal(part[:, :, k:k + px], full)
+
+
 class QNetwork(nn.Module):
     """SPOT-Q network for both primitives.
 
@@ -146,6 +171,7 @@ class QNetwork(nn.Module):
         if (self.side - self.zoom * self.px) % 2 or (self.out_side - self.px) % 2:
             raise ValueError(f"heightmap_px={self.px} cannot be padded symmetrically for stride {self.stride}")
         self.crop = (self.out_side - self.px) // 2
+        self._low_rows = low_res_crop(self.crop, self.px, self.upsample, self.side // self.stride)
         self.config = {"world": asdict(world_cfg), "spotq": asdict(spotq_cfg)}
         self.register_buffer("color_mean", torch.tensor(COLOR_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("color_std", torch.tensor(COLOR_STD).view(1, 3, 1, 1), persistent=False)
@@ -203,10 +229,17 @@ class QNetwork(nn.Module):
         return rotate(ase, angles)
 
     def _to_pixels(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, C, S/stride, S/stride) -> bilinear x(stride/zoom) -> centre crop (B, C, px, px)."""
-        x = F.interpolate(x, scale_factor=self.upsample, mode="bilinear", align_corners=False)
-        k = self.crop
-        return x[:, :, k:k + self.px, k:k + self.px]
+        """(B, C, S/stride, S/stride) -> bilinear x(stride/zoom) -> centre crop (B, C, px, px).
+
+        Only the low-resolution rows the crop reads are upsampled (``self._low_rows``): with
+        align_corners=False an output row's source rows and weights depend on its index alone, so
+        cropping rows first by whole cells, one cell of margin kept, gives the same values bit for
+        bit (tests/test_spotq_network.py). Columns are not cropped: the kernel vectorises along
+        them, and a shifted column start could move values between its vector and scalar paths."""
+        lo, hi, k = self._low_rows
+        x = F.interpolate(x[:, :, lo:hi], scale_factor=self.upsample, mode="bilinear", align_corners=False)
+        c = self.crop
+        return x[:, :, k:k + self.px, c:c + self.px]
 
     def _rotations(self, rotations: Iterable[int] | None) -> list[int]:
         return list(range(self.n_rotations)) if rotations is None else [int(r) for r in rotations]

@@ -17,6 +17,7 @@ fresh: false                # ignore the resume state and start over
 run_dir: runs/transporter   # resume states: <run_dir>/<profile>/<fold>/s<seed>/resume.pt
 checkpoint_dir: checkpoints # <checkpoint_dir>/<profile>/transporter-<fold>-s<seed>.pt (+ .json sidecar)
 demo_dir: demos             # <demo_dir>/<profile>/<fold>/demo_<i>.mcap (all relative to the repository root unless absolute)
+demo_set: null              # a named demo set (python -m ssr.demos ... set=NAME): trains on demos/sets/NAME, ships under checkpoints/sets/NAME
 progress_bar: true
 
 hydra:

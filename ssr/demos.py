@@ -1,22 +1,38 @@
 """Record a task's demonstrations: the scripted demonstrator, or clicks on the heightmap.
 
     python -m ssr.demos task=all n=2 [profile=cpu]     # scripted demonstrator
+    python -m ssr.demos task=all n=2 demo_noise_mm=5 demo_noise_deg=5 set=noise-5mm   # human-like clicks
     python -m ssr.demos record task=row [profile=cpu]  # click on the heightmap (matplotlib)
 
-The files and their checks are the demo dataset, ``ssr.records.demos``.
+The files and their checks are the demo dataset, ``ssr.records.demos``. Noisy demos
+(``ssr.world.demonstrator.ClickNoise``) go to a named set only, never over the default demos.
 """
 from __future__ import annotations
 
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ssr.core.config import TASKS, Profile, check_task, load_profile
 from ssr.core.geometry import PRIMITIVES
 from ssr.core.keyvalue import UsageError, at_least, key_values
 from ssr.core.types import Action
-from ssr.records.demos import DEMO_DIR, PAIRS, Demo, DemoError, DemoStep, demo_path, save_demo
+from ssr.records.demos import (
+    DEMO_DIR,
+    PAIRS,
+    Demo,
+    DemoError,
+    DemoStep,
+    demo_path,
+    demo_set_root,
+    make_command,
+    save_demo,
+)
 from ssr.world.tasks import TASK_SPECS
+
+if TYPE_CHECKING:
+    from ssr.world.demonstrator import ClickNoise  # imported late at run time: it brings pybullet
 
 MAX_SEED_TRIES = 40
 
@@ -32,19 +48,30 @@ def expected_progress(task: str, k: int, primitive: str) -> int:
 
 
 # ------------------------------------------------------------------------------ recording
-def record_scripted(task: str, profile: Profile, seed: int, variant: str) -> Demo | None:
-    """Run the oracle for 3 pairs from ``seed``; None unless every pair advanced progress by one."""
+def record_scripted(task: str, profile: Profile, seed: int, variant: str,
+                    noise: ClickNoise | None = None) -> Demo | None:
+    """Run the oracle for 3 pairs from ``seed``; None unless every pair advanced progress by one.
+    With active ``noise`` each of its actions is clicked with that noise, and the noisy action is
+    the one executed and recorded; ``demo.noise["offsets"]`` keeps each action's realised
+    [d_row, d_col, d_rot] (pixels, rotation steps), as the kept demos are the lucky draws."""
     from ssr.world.demonstrator import Oracle
     from ssr.world.env import BlockWorld
 
+    rng = noise.rng(seed) if noise is not None and noise.active else None
     with BlockWorld(task, profile) as world:
         obs = world.reset(seed, clean=True)  # the original filters demo scenes only
         oracle = Oracle(world, variant, seed)
-        demo = Demo(task, seed, variant)
+        demo = Demo(task, seed, variant, noise={**noise.describe(seed), "offsets": []} if rng is not None else None)
         for k in range(2 * PAIRS):
             action = oracle.act(obs)
             if action.primitive != PRIMITIVES[k % 2]:  # a grasp failed: not a clean demo
                 return None
+            if rng is not None:
+                clicked = noise.perturb(action, rng, world.px, world.n_rot)
+                demo.noise["offsets"].append([clicked.row - action.row, clicked.col - action.col,
+                                              (clicked.rot - action.rot + world.n_rot // 2) % world.n_rot
+                                              - world.n_rot // 2])
+                action = clicked
             before = world.progress
             res = world.step(action)
             if res.end_reason not in (None, "success") or res.progress != expected_progress(task, k, action.primitive):
@@ -55,20 +82,31 @@ def record_scripted(task: str, profile: Profile, seed: int, variant: str) -> Dem
     return demo
 
 
-def scripted_demos(task: str, profile: Profile, n: int) -> list[Demo]:
-    """n clean, varied demos of ``task`` from the demo seed range (disjoint from test seeds)."""
+def scripted_set(task: str, profile: Profile, n: int, noise: ClickNoise | None = None) -> tuple[list[Demo], list[int]]:
+    """n clean, varied demos of ``task`` from the demo seed range (disjoint from test seeds), and the
+    seeds tried that gave no clean demo (each redone from the next seed)."""
     variants = TASK_SPECS[task].variants
     base = profile.eval.demo_seed_base + 1000 * TASKS.index(task)
     demos: list[Demo] = []
+    failed: list[int] = []
     seed = base
     while len(demos) < n:
         if seed - base >= MAX_SEED_TRIES * n:
-            raise DemoError(f"the demonstrator produced only {len(demos)} clean demos of {task} in {seed - base} seeds")
-        demo = record_scripted(task, profile, seed, variants[len(demos) % len(variants)])
+            hint = "; lower demo_noise_mm / demo_noise_deg" if noise is not None and noise.active else ""
+            raise DemoError(f"the demonstrator produced only {len(demos)} clean demos of {task} "
+                            f"in {seed - base} seeds{hint}")
+        demo = record_scripted(task, profile, seed, variants[len(demos) % len(variants)], noise)
         if demo is not None:
             demos.append(demo)
+        else:
+            failed.append(seed)
         seed += 1
-    return demos
+    return demos, failed
+
+
+def scripted_demos(task: str, profile: Profile, n: int, noise: ClickNoise | None = None) -> list[Demo]:
+    """n clean, varied demos of ``task`` (:func:`scripted_set` without the failed seeds)."""
+    return scripted_set(task, profile, n, noise)[0]
 
 
 # ------------------------------------------------------------------------------ clicking
@@ -147,6 +185,9 @@ class DemosArgs:
     profile: str = "cpu"
     seed: int | None = None   # record: the scene seed (default: the demo seed range's last)
     out: str | None = None    # the demo folder (default: demos/)
+    demo_noise_mm: float = 0.0   # click noise sigma on grasp and place points, mm (needs set=)
+    demo_noise_deg: float = 0.0  # click noise sigma on the gripper angle, degrees (needs set=)
+    set: str | None = None    # a named demo set: <out>/sets/<set>/ (default: none, the demos themselves)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -166,21 +207,49 @@ def main(argv: list[str] | None = None) -> int:
         tasks = list(TASKS) if args.task == "all" else [check_task(args.task)]
     except ValueError as e:
         raise SystemExit(f"error: {str(e).splitlines()[0]}" + (", all" if "unknown task" in str(e) else "")) from None
-    root = Path(args.out) if args.out is not None else DEMO_DIR
-    if root.exists() and not root.is_dir():
-        raise SystemExit(f"error: out={root} is a file; give a folder")
+    from ssr.world.demonstrator import ClickNoise
+
+    try:
+        noise = ClickNoise(args.demo_noise_mm, args.demo_noise_deg)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
+    if noise.active and pos == ["record"]:
+        raise SystemExit("error: demo_noise_mm= and demo_noise_deg= noise the scripted demonstrator; "
+                         "a clicked demo has a person's own")
+    if noise.active and args.set is None:
+        name = f"noise-{noise.sigma_mm:g}mm" + (f"-{noise.sigma_deg:g}deg" if noise.sigma_deg != noise.sigma_mm else "")
+        raise SystemExit("error: noisy demos go to a named set, never over the default demos; add set=NAME, e.g.: "
+                         + make_command(args.task, profile.name, args.n, name, noise.sigma_mm, noise.sigma_deg))
+    base = Path(args.out) if args.out is not None else DEMO_DIR
+    if base.exists() and not base.is_dir():
+        raise SystemExit(f"error: out={base} is a file; give a folder")
+    try:
+        root = demo_set_root(args.set, base)
+    except DemoError as e:
+        raise SystemExit(f"error: {str(e).replace('demo_set=', 'set=', 1)}") from None
     if pos == ["record"]:
         rec = ClickRecorder(tasks[0], profile, profile.eval.demo_seed_base + 999 if args.seed is None else args.seed)
         demo = rec.run_gui()
-        path = save_demo(demo, demo_path(demo.task, profile.name, args.n or 0, root), profile)
+        extra = None if args.set is None else {"set": args.set}
+        path = save_demo(demo, demo_path(demo.task, profile.name, args.n or 0, root), profile, extra,
+                         step_clock=args.set is not None)
         print(path)
         return 0
     n = profile.eval.n_demos if args.n is None else args.n
     for task in tqdm(tasks, desc="demos", unit="task", disable=None):   # None: no bar unless stderr is a terminal
-        for i, demo in enumerate(scripted_demos(task, profile, n)):
-            path = save_demo(demo, demo_path(task, profile.name, i, root), profile)
+        try:
+            demos, failed = scripted_set(task, profile, n, noise)
+        except DemoError as e:
+            raise SystemExit(f"error: {e}") from None
+        for i, demo in enumerate(demos):
+            extra = None if args.set is None else {"set": args.set, **(demo.noise or noise.describe(demo.seed)),
+                                                   "redos": len(failed), "failed_seeds": failed}
+            path = save_demo(demo, demo_path(task, profile.name, i, root), profile, extra,
+                             step_clock=args.set is not None)
             progress = [s.progress_after for s in demo.steps]
             tqdm.write(f"{path}  seed={demo.seed} variant={demo.variant} progress={progress}")
+        if args.set is not None:
+            tqdm.write(f"{task}: {len(failed)} redo(s) (demo seeds without a clean demo: {failed})")
     return 0
 
 

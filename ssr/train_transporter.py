@@ -3,14 +3,19 @@
     python -m baselines.transporter.train fold=row profile=cpu seed=0        # or: python -m ssr.train_transporter
     python -m baselines.transporter.train fold=all seed=0,1,2 hydra/launcher=joblib hydra.launcher.n_jobs=2
     python -m baselines.transporter.train fold=row steps=2000                # extend a finished run
+    python -m baselines.transporter.train fold=row seed=0 demo_set=noise-5mm # on a named demo set
     python -m baselines.transporter.train --cfg job fold=row                 # one job's config; --help
 
 Each job is one (fold, seed): ``ssr.methods.transporter.train.train_fold`` trains on the fold's
 own demos with resume state in ``<run_dir>/<profile>/<fold>/s<seed>/`` and ships
-``<checkpoint_dir>/<profile>/transporter-<fold>-s<seed>.pt`` with its sidecar. The project's
-sweeper checks every job before any starts (one line, exit 2), keeps going when a job fails,
-and turns Ctrl-C into one line with the resume command; re-running resumes, and a finished run
-with as many steps is not retrained. Each finished job prints one JSON line.
+``<checkpoint_dir>/<profile>/transporter-<fold>-s<seed>.pt`` with its sidecar. With
+``demo_set=NAME`` it trains on that demo set (``<demo_dir>/sets/NAME/``) and each of those paths
+moves under ``sets/NAME/`` of its root, so the shipped checkpoint is never touched: evaluate
+``<checkpoint_dir>/sets/NAME/<profile>/transporter-<fold>-s<seed>.pt`` with
+``python -m ssr.sweep method=transporter method.options.checkpoint=<that path> fold=<fold>``. The
+project's sweeper checks every job before any starts (one line, exit 2), keeps going when a job
+fails, and turns Ctrl-C into one line with the resume command; re-running resumes, and a finished
+run with as many steps is not retrained. Each finished job prints one JSON line.
 """
 from __future__ import annotations
 
@@ -42,6 +47,7 @@ class TransporterTrainCfg:
     run_dir: str = "runs/transporter"
     checkpoint_dir: str = "checkpoints"
     demo_dir: str = "demos"
+    demo_set: Optional[str] = None    # a named demo set (python -m ssr.demos ... set=NAME); null: the default demos
     progress_bar: bool = True
 
 
@@ -60,15 +66,41 @@ def resolve(cfg: DictConfig) -> TransporterTrainCfg:
     if c.n_demos is not None and c.n_demos < 1:
         raise sw.BadInput(f"n_demos={c.n_demos}: need at least 1")
     sw.nonempty_dirs(c, "run_dir", "checkpoint_dir", "demo_dir")
+    from ssr.records.demos import DemoError, demo_set_root
+
+    try:
+        demo_set_root(c.demo_set)
+    except DemoError as e:
+        raise sw.BadInput(str(e)) from None
     sw.check_group_names(cfg, "profile")
     sw.writable_dir(REPO / c.run_dir, "run_dir", "resume states")
     sw.writable_dir(REPO / c.checkpoint_dir, "checkpoint_dir", "the shipped checkpoints")
     return c
 
 
+def _paths(c: TransporterTrainCfg) -> tuple[Path, Path]:
+    """(resume state, checkpoint) of a job, as ``ssr.methods.transporter.train.fold_paths`` places
+    them (written out here: that module brings torch, and Ctrl-C's summary needs only the paths)."""
+    from ssr.records.demos import demo_set_root
+
+    run = demo_set_root(c.demo_set, REPO / c.run_dir) / c.profile.name / c.fold / f"s{c.seed}" / "resume.pt"
+    ckpt = demo_set_root(c.demo_set, REPO / c.checkpoint_dir) / c.profile.name / f"transporter-{c.fold}-s{c.seed}.pt"
+    return run, ckpt
+
+
+def _demo_shas(c: TransporterTrainCfg, n: int) -> list[str] | None:
+    """The sha256s of the set's first n demo files of the fold (None: one is missing)."""
+    from ssr.core.provenance import sha256_file
+    from ssr.records.demos import demo_path, demo_set_root
+
+    paths = [demo_path(c.fold, c.profile.name, i, demo_set_root(c.demo_set, REPO / c.demo_dir)) for i in range(n)]
+    return [sha256_file(p) for p in paths] if all(p.exists() for p in paths) else None
+
+
 def _finished(ckpt: Path, c: TransporterTrainCfg, steps: int) -> dict | None:
     """The sidecar of a checkpoint already trained as asked (steps, seed, profile, transporter
-    config), else None. The demos enter only through their seeds (as in the resume signature)."""
+    config), else None. The default demos enter only through their seeds (as in the resume
+    signature); a set's also through their sha256s (a set remade under its name is trained again)."""
     import dataclasses
 
     from ssr.core.checkpoints import CheckpointError, read_sidecar
@@ -80,7 +112,13 @@ def _finished(ckpt: Path, c: TransporterTrainCfg, steps: int) -> dict | None:
     except CheckpointError:
         return None
     same = (meta.get("train_steps"), meta.get("seed"), meta.get("profile"), meta.get("config", {}).get("transporter"))
-    return meta if same == (steps, c.seed, c.profile.name, dataclasses.asdict(c.profile.transporter)) else None
+    if same != (steps, c.seed, c.profile.name, dataclasses.asdict(c.profile.transporter)):
+        return None
+    if c.demo_set is not None:
+        n = c.profile.eval.n_demos if c.n_demos is None else c.n_demos
+        if (meta.get("demo_set"), meta.get("demo_sha256")) != (c.demo_set, _demo_shas(c, n)):
+            return None
+    return meta
 
 
 def run_job(cfg: DictConfig) -> dict:
@@ -94,7 +132,7 @@ def run_job(cfg: DictConfig) -> dict:
     from ssr.methods.transporter.train import TransporterTrainError, train_fold
     from ssr.records.demos import DemoError
 
-    ckpt = REPO / c.checkpoint_dir / c.profile.name / f"transporter-{c.fold}-s{c.seed}.pt"
+    _, ckpt = _paths(c)
     steps = c.profile.transporter.train_steps if c.steps is None else c.steps
     meta = _finished(ckpt, c, steps)
     if meta is None:
@@ -102,14 +140,16 @@ def run_job(cfg: DictConfig) -> dict:
             with exclusive(ckpt, f"{c.fold} seed {c.seed}"):
                 res = train_fold(c.fold, c.profile, c.seed, steps, c.n_demos, c.fresh, REPO / c.run_dir,
                                  REPO / c.checkpoint_dir, REPO / c.demo_dir,
-                                 c.progress_bar and sys.stderr.isatty())
+                                 c.progress_bar and sys.stderr.isatty(), c.demo_set)
         except (TransporterTrainError, ResumeError, DemoError) as e:
             raise sw.JobFailed(str(e).splitlines()[0]) from None
         if not res.completed:
             raise KeyboardInterrupt
         meta = res.sidecar
-    print(json.dumps({"fold": c.fold, "profile": c.profile.name, **{k: meta.get(k) for k in SUMMARY_KEYS[2:]}}),
-          flush=True)
+    line = {"fold": c.fold, "profile": c.profile.name, **{k: meta.get(k) for k in SUMMARY_KEYS[2:]}}
+    if c.demo_set is not None:   # where it went: the path to evaluate (method.options.checkpoint=)
+        line.update(demo_set=c.demo_set, checkpoint=str(ckpt.relative_to(REPO) if ckpt.is_relative_to(REPO) else ckpt))
+    print(json.dumps(line), flush=True)
     return meta
 
 
@@ -119,8 +159,8 @@ def _label(cfg: DictConfig) -> str:
 
 def _interrupted(jobs: Sequence[TransporterTrainCfg], t0: float) -> str:
     """How many runs shipped their checkpoint or saved their resume state since t0."""
-    kept = sw.runs_kept([REPO / j.checkpoint_dir / j.profile.name / f"transporter-{j.fold}-s{j.seed}.pt" for j in jobs],
-                     [REPO / j.run_dir / j.profile.name / j.fold / f"s{j.seed}" / "resume.pt" for j in jobs], t0)
+    paths = [_paths(j) for j in jobs]
+    kept = sw.runs_kept([ckpt for _, ckpt in paths], [run for run, _ in paths], t0)
     return f"{kept}; each run in flight saved its state at the signal"
 
 

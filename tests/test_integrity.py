@@ -315,7 +315,8 @@ def test_corrupt_or_unsidecarred_demo_is_one_line(demo_root):
     (["task=nope"], "error: unknown task 'nope'; valid: stack, row, unstack, vertical_square, all"),
     (["profile=laptop"], "error: unknown profile 'laptop'; valid: cpu, paper, smoke"),
     (["n=two"], "error: n='two' is not an integer"),
-    (["tsk=row"], "error: unknown option(s) ['tsk']; valid: task=, n=, profile=, seed=, out=")])
+    (["tsk=row"], "error: unknown option(s) ['tsk']; valid: task=, n=, profile=, seed=, out=, demo_noise_mm=, "
+                  "demo_noise_deg=, set=")])
 def test_demos_cli_bad_input_is_one_line(args, want):
     from ssr.demos import main
 

@@ -38,7 +38,8 @@ FORMAT = 1
 OMITTED_AT_DEFAULT: dict[str, Any] = {
     "checkpoint": None, "embedders": None,
     # SSR's original-code switches (issue 21) and its score quantum
-    "original_code": False, "demo_history": "real", "drop_unstack_grasp": False, "test_backprop": False,
+    "original_code": False, "demo_history": "real", "drop_unstack_grasp": False,
+    "rematch_rotations": "all",
     "score_quantum": None, "demo_set": None,
 }
 NOT_DECIDING = ("profile.eval.trials", "profile.spotq.checkpoint_every_s", "profile.spotq.threads",

@@ -62,12 +62,13 @@ def _ssr_policy(mode: str, fold: str, profile: Profile, embedders: list, demos: 
 
 def _ssr(mode: str) -> Builder:
     def build(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int, options: SSROptions) -> Policy:
-        from ssr.records.demos import load_demos
+        from ssr.records.demos import demo_set_root, load_demos
 
-        demos = load_demos(fold, profile.name, profile.eval.n_demos, px=profile.world.heightmap_px)
+        demos = load_demos(fold, profile.name, profile.eval.n_demos, demo_set_root(options.demo_set),
+                           px=profile.world.heightmap_px)
         # train_steps 0: no training on the test task (the paper's convention)
         embedders = load_embedders(fold, profile, policy_seed, options.embedders)
-        match = {k: v for k, v in asdict(options).items() if k != "embedders"}
+        match = {k: v for k, v in asdict(options).items() if k not in ("embedders", "demo_set")}
         return _ssr_policy(mode, fold, profile, embedders, demos, 0, match)
     return build
 
@@ -76,14 +77,14 @@ def _ssr_ft(mode: str) -> Builder:
     def build(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int, options: SSRFinetunedOptions) -> Policy:
         from ssr.core.checkpoints import sha256_file
         from ssr.methods.spotq.finetune import load_finetuned
-        from ssr.records.demos import demo_path, load_demos
+        from ssr.records.demos import demo_path, demo_set_root, load_demos
 
-        n = profile.eval.n_demos
-        demos = load_demos(fold, profile.name, n, px=profile.world.heightmap_px)
-        shas = [sha256_file(demo_path(fold, profile.name, i)) for i in range(n)]
+        n, root = profile.eval.n_demos, demo_set_root(options.demo_set)
+        demos = load_demos(fold, profile.name, n, root, px=profile.world.heightmap_px)
+        shas = [sha256_file(demo_path(fold, profile.name, i, root)) for i in range(n)]
         embedders = [load_finetuned(b, fold, profile.name, options.checkpoint_dir, policy_seed, options.finetune, shas)
                      for b in other_tasks(fold)]
-        match = {f.name: getattr(options, f.name) for f in fields(MatchOptions)}
+        match = {f.name: getattr(options, f.name) for f in fields(MatchOptions) if f.name != "demo_set"}
         # train_steps: the fine-tuning steps on the fold's demos
         return _ssr_policy(mode, fold, profile, embedders, demos, sum(e.train_steps for e in embedders), match)
     return build

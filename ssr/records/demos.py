@@ -8,6 +8,12 @@ before and after it. Files use the trial record format (``ssr.records``), one pe
 checkpoint: the file's sha256 against its sidecar, and the task (sidecar and record metadata)
 against the task asked for; a missing, corrupt, replaced or other-task demo is refused in one
 line naming the file and the command that makes it again. Recording them is ``python -m ssr.demos``.
+
+A named demo set (``demo_set_root``: ``demos/sets/<name>/``, laid out as ``demos/``) holds other
+demos of the same tasks, e.g. with human-like click noise (``ssr.world.demonstrator.ClickNoise``).
+Its sidecars add ``set``, ``sigma_mm``, ``sigma_deg``, ``noise_seed`` and ``redos`` (demo seeds of
+the task that gave no clean demo), and a noisy demo's record metadata says its noise. A set's
+records log the step as their time (not the wall clock), so a set is remade byte for byte.
 """
 from __future__ import annotations
 
@@ -49,6 +55,7 @@ class Demo:
     steps: list[DemoStep] = field(default_factory=list)
     source: str = "scripted"
     sha256: str | None = None   # of the file it was loaded from (None: not from a file)
+    noise: dict | None = None   # click noise of a noisy scripted demo (ClickNoise.describe + offsets); None: none
 
     def step_at(self, progress: int, primitive: str) -> DemoStep:
         """The step taken at ``progress`` with ``primitive``; DemoError names what is missing."""
@@ -70,6 +77,16 @@ def depth_stack(heights: list[np.ndarray], k: int) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------ files
+def demo_set_root(demo_set: str | None, root: Path = DEMO_DIR) -> Path:
+    """Where a named demo set lives (``demos/sets/<name>/``, laid out as ``demos/`` itself); None:
+    the default demos."""
+    if demo_set is None:
+        return Path(root)
+    if not demo_set or "/" in demo_set or demo_set.startswith("."):
+        raise DemoError(f"demo_set={demo_set!r}: a set name is one plain folder name, e.g. noise-5mm")
+    return Path(root) / "sets" / demo_set
+
+
 def demo_path(task: str, profile_name: str, i: int, root: Path = DEMO_DIR) -> Path:
     return Path(root) / profile_name / task / f"demo_{i}.mcap"
 
@@ -78,30 +95,64 @@ def sidecar_path(path: str | Path) -> Path:
     return Path(path).with_suffix(".json")
 
 
-def make_command(task: str, profile_name: str, n: int | None = None) -> str:
-    """The command that (re)makes a task's scripted demos."""
-    return f"python -m ssr.demos task={task}" + (f" n={n}" if n is not None else "") + f" profile={profile_name}"
+def make_command(task: str, profile_name: str, n: int | None = None, demo_set: str | None = None,
+                 sigma_mm: float = 0.0, sigma_deg: float = 0.0) -> str:
+    """The command that (re)makes a task's scripted demos (of the set ``demo_set``, with its noise)."""
+    noise = "".join(f" {key}={value:g}" for key, value in (("demo_noise_mm", sigma_mm), ("demo_noise_deg", sigma_deg))
+                    if value)
+    return (f"python -m ssr.demos task={task}" + (f" n={n}" if n is not None else "") + f" profile={profile_name}"
+            + noise + (f" set={demo_set}" if demo_set is not None else ""))
 
 
-def _write_sidecar(demo: Demo, path: Path, profile_name: str) -> dict:
+def set_name(root: str | Path) -> str | None:
+    """The set a demo root holds (the inverse of :func:`demo_set_root`); None: not a set's root."""
+    root = Path(root)
+    return root.name if root.parent.name == "sets" else None
+
+
+def remake_command(task: str, profile_name: str, n: int | None, root: str | Path) -> str:
+    """:func:`make_command` for the demos under ``root``; for a set, with the noise any of the set's
+    sidecars records (the task's own first), else a note to add it."""
+    name = set_name(root)
+    if name is None:
+        return make_command(task, profile_name, n)
+    sides = sorted(Path(root).glob(f"{profile_name}/{task}/demo_*.json")) + sorted(
+        Path(root).glob(f"{profile_name}/*/demo_*.json"))
+    for side in sides:
+        try:
+            meta = json.loads(side.read_text())
+            noise = {k: float(meta[k]) for k in ("sigma_mm", "sigma_deg")}
+        except (OSError, ValueError, TypeError, KeyError):
+            continue
+        return make_command(task, profile_name, n, name, **noise)
+    return make_command(task, profile_name, n, name) + " (add the demo_noise_mm= and demo_noise_deg= it was made with)"
+
+
+def _write_sidecar(demo: Demo, path: Path, profile_name: str, extra: dict | None = None) -> dict:
     from ssr.core.provenance import sha256_file
 
     meta = {"sha256": sha256_file(path), "task": demo.task, "profile": profile_name, "seed": int(demo.seed),
-            "variant": demo.variant, "source": demo.source, "size_bytes": path.stat().st_size}
+            "variant": demo.variant, "source": demo.source, "size_bytes": path.stat().st_size, **(extra or {})}
     tmp = sidecar_path(path).with_suffix(".json.tmp")
     tmp.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     os.replace(tmp, sidecar_path(path))
     return meta
 
 
-def save_demo(demo: Demo, path: Path, profile: Profile) -> Path:
+def save_demo(demo: Demo, path: Path, profile: Profile, sidecar_extra: dict | None = None,
+              step_clock: bool = False) -> Path:
+    """Write ``demo`` as a record at ``path`` and its sidecar beside it (plus ``sidecar_extra``: a
+    set's keys). ``step_clock``: log times from the step, not the wall clock (a set's demos, so
+    that they are reproducible byte for byte); off, a demo writes the record it always did."""
     from ssr.records import TrialWriter
 
     progress_seq = [s.progress_after for s in demo.steps]
-    meta = {"trial": {"kind": "demo", "method": "demonstrator", "task": demo.task, "seed": demo.seed,
-                      "variant": demo.variant, "source": demo.source, "profile": profile.name},
-            "config": {"world": vars(profile.world)}}
-    with TrialWriter(path, meta) as w:
+    trial = {"kind": "demo", "method": "demonstrator", "task": demo.task, "seed": demo.seed,
+             "variant": demo.variant, "source": demo.source, "profile": profile.name}
+    if demo.noise is not None:
+        trial["noise"] = demo.noise
+    meta = {"trial": trial, "config": {"world": vars(profile.world)}}
+    with TrialWriter(path, meta, step_clock=step_clock) as w:
         for k, s in enumerate(demo.steps):
             w.log_observation(k, s.color, s.depth[..., 0])
             w.log_step(k, {"action": s.action.to_dict(), "primitive": s.action.primitive,
@@ -114,7 +165,7 @@ def save_demo(demo: Demo, path: Path, profile: Profile) -> Path:
                        "ideal_actions": len(demo.steps), "max_progress": max(progress_seq),
                        "progress_seq": progress_seq, "had_reversal": False, "train_steps": 0,
                        "annotated_actions": len(demo.steps), "variant": demo.variant})
-    _write_sidecar(demo, Path(path), profile.name)
+    _write_sidecar(demo, Path(path), profile.name, sidecar_extra)
     return path
 
 
@@ -161,7 +212,7 @@ def load_demo(path: str | Path, task: str | None = None, make_cmd: str | None = 
     colors, heights = rec.images["/live/color"], rec.images["/live/depth"]
     hs = [heights[k] for k in sorted(heights)]
     demo = Demo(trial["task"], int(trial["seed"]), trial.get("variant", "default"),
-                source=trial.get("source", "scripted"), sha256=actual)
+                source=trial.get("source", "scripted"), sha256=actual, noise=trial.get("noise"))
     for k, st in enumerate(rec.steps):
         a = st["action"]
         demo.steps.append(DemoStep(colors[k], depth_stack(hs, k), Action(a["primitive"], a["rot"], a["row"], a["col"]),
@@ -170,14 +221,15 @@ def load_demo(path: str | Path, task: str | None = None, make_cmd: str | None = 
 
 
 def load_demos(task: str, profile_name: str, n: int, root: Path = DEMO_DIR, px: int | None = None) -> list[Demo]:
-    """The first n demos of ``task``; a missing file names the command that makes it. ``px``: the
+    """The first n demos of ``task`` under ``root`` (the default demos, or a set's
+    :func:`demo_set_root`); a missing file names the command that makes it (that set's). ``px``: the
     heightmap side the run uses (a profile that overrides heightmap_px cannot act from demos
     recorded at another)."""
     check_task(task)
     out = []
+    cmd = remake_command(task, profile_name, n, root)
     for i in range(n):
         path = demo_path(task, profile_name, i, root)
-        cmd = make_command(task, profile_name, n)
         if not path.exists():
             raise DemoError(f"demo {path} not found; create it with: {cmd}")
         demo = load_demo(path, task, cmd, profile_name)

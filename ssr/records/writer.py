@@ -50,11 +50,13 @@ class TrialWriter:
 
     chunk_size: bytes per MCAP chunk (a crash loses at most the open chunk); compression:
     "zstd" (default), "lz4" or "none". observers: see OBSERVERS (None: the module's list).
+    step_clock: log times are the step in seconds since the epoch instead of the wall clock, so
+    the same inputs write the same bytes (on one checkout and host: the provenance names both).
     Each topic takes at most one message per step (the step is the message's ``sequence``).
     """
 
     def __init__(self, path: str | os.PathLike, metadata: Mapping[str, Any], *, chunk_size: int = 1 << 20,
-                 compression: str = "zstd", observers: Sequence[Any] | None = None):
+                 compression: str = "zstd", observers: Sequence[Any] | None = None, step_clock: bool = False):
         if "trial" not in metadata:
             raise ValueError("metadata needs a 'trial' record (method, fold, task, env, trial, seed ...)")
         self.path = Path(path)
@@ -76,6 +78,7 @@ class TrialWriter:
         self._chosen: tuple[int, str | None] = (-1, None)
         self._summary_written = False
         self._observers = list(OBSERVERS if observers is None else observers)
+        self._step_clock = bool(step_clock)
 
     # -- context manager
     def __enter__(self) -> "TrialWriter":
@@ -141,7 +144,7 @@ class TrialWriter:
 
     def _time(self, step: int) -> int:
         """Check ``step`` and return the log time: the wall clock (ns since the epoch), clamped so
-        that it never goes backwards."""
+        that it never goes backwards, or the step in seconds (``step_clock``)."""
         if self._writer is None:
             raise RuntimeError("TrialWriter is not open: use it as `with TrialWriter(...) as w:`")
         if self._summary_written:
@@ -151,7 +154,7 @@ class TrialWriter:
         if step < self._last_step:
             raise ValueError(f"step {step} logged after step {self._last_step}: steps must not go backwards")
         self._last_step = int(step)
-        self._last_t = max(self._last_t, time.time_ns())
+        self._last_t = int(step) * 1_000_000_000 if self._step_clock else max(self._last_t, time.time_ns())
         return self._last_t
 
     def _add(self, topic: str, step: int, t_ns: int, data: bytes, cls: type | None = None) -> None:

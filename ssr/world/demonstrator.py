@@ -11,14 +11,28 @@ Each task has its script, a planner in ``SCRIPTS``. Variants (``variant=``, list
 (place the second table block, then the two upper blocks) and "stacks_first" (one stack, then
 the second table block, then its upper block). Block order, anchor and direction come from
 ``seed``, so two demos of a task differ.
+
+``ClickNoise`` makes its clicks human-like: Gaussian noise on the grasp and place points and on the
+gripper angle, applied to the action it returns (``python -m ssr.demos ... demo_noise_mm=``).
 """
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
-from ssr.core.geometry import X_MAX, X_MIN, face_yaw, in_workspace, nearest_rotation, rotation_angle, world_to_pixel
+from ssr.core.geometry import (
+    X_MAX,
+    X_MIN,
+    face_yaw,
+    in_workspace,
+    nearest_rotation,
+    resolution,
+    rotation_angle,
+    world_to_pixel,
+)
 from ssr.core.types import Action, Observation
 from ssr.world.scene import FINGER_HALF, MAX_OPENING
 from ssr.world.tasks import TASK_SPECS
@@ -210,6 +224,56 @@ class Oracle:
             if clear > best_clear + 1e-9:
                 best, best_clear = rot, clear
         return best
+
+
+NOISE_STREAM = 11   # click noise draws from default_rng([scene seed, NOISE_STREAM]), a stream of its own:
+                    # the plan's draws ([seed, 7]) and so the scripted layout stay as without noise
+
+
+@dataclass(frozen=True)
+class ClickNoise:
+    """A person's click error: Gaussian noise of ``sigma_mm`` on each of a point's x and y, and of
+    ``sigma_deg`` on the gripper yaw. All zero: no noise (the demos are the scripted ones, exactly)."""
+
+    sigma_mm: float = 0.0
+    sigma_deg: float = 0.0
+
+    def __post_init__(self):
+        for key, value in (("demo_noise_mm", self.sigma_mm), ("demo_noise_deg", self.sigma_deg)):
+            if not math.isfinite(value) or value < 0:
+                raise ValueError(f"{key}={value}: a noise sigma is a finite number >= 0 (0: no noise)")
+
+    @property
+    def active(self) -> bool:
+        return self.sigma_mm > 0 or self.sigma_deg > 0
+
+    @staticmethod
+    def seed_of(scene_seed: int) -> list[int]:
+        """The noise RNG's seed (numpy SeedSequence entropy) for a demo from ``scene_seed``."""
+        return [int(scene_seed), NOISE_STREAM]
+
+    def rng(self, scene_seed: int) -> np.random.Generator:
+        return np.random.default_rng(self.seed_of(scene_seed))
+
+    def describe(self, scene_seed: int) -> dict:
+        """What a demo's sidecar and record say about its noise."""
+        return {"sigma_mm": float(self.sigma_mm), "sigma_deg": float(self.sigma_deg),
+                "noise_seed": self.seed_of(scene_seed)}
+
+    def perturb(self, action: Action, rng: np.random.Generator, px: int, n_rotations: int) -> Action:
+        """``action`` clicked with noise: (row, col) moved by N(0, sigma_mm) converted to pixels of a
+        ``px`` heightmap, rounded to the nearest pixel and clipped to the grid; the yaw turned by
+        N(0, sigma_deg) and snapped to the nearest of ``n_rotations``. Three standard normals per
+        call whatever the sigmas, so sets at other sigmas from one seed share their draws."""
+        z = rng.standard_normal(3)
+        sigma_px = self.sigma_mm / 1000.0 / resolution(px)
+
+        def moved(index: int, z_k: float) -> int:
+            return int(np.clip(np.rint(index + sigma_px * z_k), 0, px - 1))
+
+        yaw = rotation_angle(action.rot, n_rotations) + math.radians(self.sigma_deg) * z[2]
+        return Action(action.primitive, nearest_rotation(yaw, n_rotations), moved(action.row, z[0]),
+                      moved(action.col, z[1]))
 
 
 SCRIPTS: dict[str, Callable[[Oracle, np.ndarray, list[int]], tuple[Plan, Anchor]]] = {

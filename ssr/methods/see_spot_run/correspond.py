@@ -396,6 +396,13 @@ def f_corr_maps(demo_maps: Sequence[Sequence[ASEMap]], a_d, live_maps: Sequence[
     return BatchedCorr(a_l=a_l, a_rematch=a_rematch, **out)
 
 
+def same_rotation(valid_d: np.ndarray, a_d: np.ndarray, plane: int) -> np.ndarray:
+    """(N, A) demo masks limited to each demo action's own rotation (the original code's re-match
+    searched the demo map at a_d's rotation only). a_d: (N,) flat actions; plane: px * px."""
+    rot = np.arange(valid_d.shape[1]) // plane
+    return valid_d & (rot[None, :] == (np.asarray(a_d) // plane)[:, None])
+
+
 def select_pair(C, tie_break: str = "first", secondary=None, quantum: float | None = None
                 ) -> tuple[int, int]:
     """Alg. 1 line 11: (m, n) = argmin of the (M, N) score matrix C. See :func:`select_pair_ties`."""

@@ -129,6 +129,8 @@ def build_transporter(fold: str, profile: Profile | str, *, env=None, checkpoint
     profile = load_profile(profile) if isinstance(profile, str) else profile
     cmd = train_command(fold, profile.name, seed)
     path = checkpoint_path(fold, profile.name, seed) if checkpoint is None else Path(checkpoint)
+    # sidecars before "kind" skip that check; a shipped checkpoint was trained on the default demos,
+    # so one trained on a demo set (its sidecar names the set) is refused under the shipped name
     expect = {"kind": "transporter", "fold": fold, "profile": profile.name,
-              **({"seed": int(seed)} if checkpoint is None else {})}   # sidecars before "kind" skip that check
+              **({"seed": int(seed), "demo_set": None} if checkpoint is None else {})}
     return TransporterPolicy(path, profile, make_cmd=cmd, expect=expect)

@@ -6,6 +6,11 @@ written every profile.transporter.checkpoint_every_s under runs/transporter/<pro
 (and on SIGINT/SIGTERM; the loop is ``ssr.methods.training``); rerunning continues from it, and a
 larger steps= extends it. At the end checkpoints/<profile>/transporter-<fold>-s<seed>.pt is written
 with a JSON sidecar (ssr.core.checkpoints).
+
+Trained on a named demo set (``demo_set=``, ``ssr.records.demos.demo_set_root``), every path moves
+under ``sets/<name>/`` of its root (runs/transporter/sets/<name>/..., checkpoints/sets/<name>/...),
+so it never touches the shipped checkpoint or its resume state; the set's name and its demos'
+sha256s enter the resume signature and the sidecar.
 """
 from __future__ import annotations
 
@@ -105,10 +110,16 @@ class TrainResult:
     checkpoint_path: Path | None
 
 
-def _signature(model, profile: Profile, demos, augment: bool, seed: int, lr: float) -> dict:
-    """What a resume state must agree on (train_steps may grow; threads and save cadence may change)."""
-    return dict(model=model.config, lr=lr, aug_rot_sigma_deg=profile.transporter.aug_rot_sigma_deg, augment=augment,
-                seed=seed, tasks=sorted({d.task for d in demos}), demo_seeds=[int(d.seed) for d in demos])
+def _signature(model, profile: Profile, demos, augment: bool, seed: int, lr: float,
+               demo_set: str | None = None) -> dict:
+    """What a resume state must agree on (train_steps may grow; threads and save cadence may change).
+    A demo set's run also agrees on the set and its demos' sha256s (a set remade under the same
+    name has other demos at the same seeds)."""
+    sig = dict(model=model.config, lr=lr, aug_rot_sigma_deg=profile.transporter.aug_rot_sigma_deg, augment=augment,
+               seed=seed, tasks=sorted({d.task for d in demos}), demo_seeds=[int(d.seed) for d in demos])
+    if demo_set is not None:
+        sig.update(demo_set=demo_set, demo_sha256=[getattr(d, "sha256", None) for d in demos])
+    return sig
 
 
 def _loss_curve(losses: list, n: int = 20) -> list[float]:
@@ -122,7 +133,10 @@ def _make_cmd(sig: dict, profile: Profile) -> str | None:
     """The command that trains this checkpoint again (one fold's demos; None for a mix of tasks)."""
     from ssr.methods.transporter.agent import train_command
 
-    return train_command(sig["tasks"][0], profile.name, sig["seed"]) if len(sig["tasks"]) == 1 else None
+    if len(sig["tasks"]) != 1:
+        return None
+    return train_command(sig["tasks"][0], profile.name, sig["seed"]) + (
+        f" demo_set={sig['demo_set']}" if "demo_set" in sig else "")
 
 
 def _sidecar(profile: Profile, demos, sig: dict, step: int, wall: float, losses: list, n_samples: int) -> dict:
@@ -139,14 +153,16 @@ def _sidecar(profile: Profile, demos, sig: dict, step: int, wall: float, losses:
         config=dict(transporter=dataclasses.asdict(profile.transporter), model=sig["model"], lr=sig["lr"],
                     augment=sig["augment"], world=dict(heightmap_px=w.heightmap_px, n_rotations=w.n_rotations)),
         loss_tail=tot[-50:], loss_curve=_loss_curve(losses),
-        final_loss=round(float(np.mean(tot[-50:])), 4) if tot else None)
+        final_loss=round(float(np.mean(tot[-50:])), 4) if tot else None,
+        **({k: sig[k] for k in ("demo_set", "demo_sha256")} if "demo_set" in sig else {}))
 
 
 class TransporterRun(TrainingRun):
     """One TransporterNet training run (the unit is an optimiser step on one sampled demo pair)."""
 
     def __init__(self, demos: Sequence, profile: Profile, steps: int, run_dir: str | os.PathLike, seed: int,
-                 augment: bool, lr: float, model: TransporterModel | None, progress: bool):
+                 augment: bool, lr: float, model: TransporterModel | None, progress: bool,
+                 demo_set: str | None = None):
         self.profile, self.demos, self.steps, self.augment, self.progress = profile, demos, steps, augment, progress
         self.run_dir, self.checkpoint_every_s = Path(run_dir), profile.transporter.checkpoint_every_s
         self.samples = samples_from_demos(demos, profile.world.heightmap_px, profile.world.n_rotations)
@@ -154,7 +170,7 @@ class TransporterRun(TrainingRun):
         self.rng = np.random.default_rng(seed)
         self.model = model if model is not None else TransporterModel.from_profile(profile)  # after the seeding
         self.opt = torch.optim.Adam(self.model.parameters(), lr=lr)
-        self.sig = _signature(self.model, profile, demos, augment, seed, lr)
+        self.sig = _signature(self.model, profile, demos, augment, seed, lr, demo_set)
         self.step, self.losses, self.wall = 0, [], 0.0
 
     def units_done(self) -> int:
@@ -218,11 +234,12 @@ class TransporterRun(TrainingRun):
 def train(demos: Sequence, profile: Profile, *, steps: int | None = None, run_dir: str | os.PathLike,
           checkpoint_path: str | os.PathLike | None, seed: int = 0, augment: bool = True, fresh: bool = False,
           lr: float | None = None, progress: bool = True, stop: Callable[[], bool] = lambda: False,
-          model: TransporterModel | None = None) -> TrainResult:
+          model: TransporterModel | None = None, demo_set: str | None = None) -> TrainResult:
     """Train (or resume) on ``demos`` for ``steps`` optimiser steps (default profile.transporter.train_steps).
 
     run_dir holds resume.pt; checkpoint_path (None: skip) gets the final model + sidecar. ``lr``
-    overrides profile.transporter.lr (tests). Deterministic given seed and 1 thread, also across a resume."""
+    overrides profile.transporter.lr (tests). ``demo_set``: the set the demos come from (into the
+    resume signature and the sidecar). Deterministic given seed and 1 thread, also across a resume."""
     t = profile.transporter
     steps = t.train_steps if steps is None else int(steps)
     if steps < 0:
@@ -230,7 +247,7 @@ def train(demos: Sequence, profile: Profile, *, steps: int | None = None, run_di
     if not demos:
         raise TransporterTrainError("no demos to train on")
     run = TransporterRun(demos, profile, steps, run_dir, seed, augment, t.lr if lr is None else float(lr), model,
-                         progress)
+                         progress, demo_set)
     if run.resume_path.exists() and not fresh:
         run.restore()
     if not run.run(stop):
@@ -244,25 +261,43 @@ def train(demos: Sequence, profile: Profile, *, steps: int | None = None, run_di
     return TrainResult(run.model, run.step, True, run.losses, sidecar, path)
 
 
+def fold_paths(fold: str, profile_name: str, seed: int, run_root: str | os.PathLike, checkpoint_root: str | os.PathLike,
+               demo_set: str | None = None) -> tuple[Path, Path]:
+    """(run dir of the resume state, checkpoint file) of one fold and seed: ``<run_root>/<profile>/<fold>/s<seed>``
+    and ``<checkpoint_root>/<profile>/transporter-<fold>-s<seed>.pt``, each root moved to
+    ``<root>/sets/<demo_set>/`` for a demo set's run."""
+    run_dir = _set_root(run_root, demo_set) / profile_name / fold / f"s{int(seed)}"
+    return run_dir, _set_root(checkpoint_root, demo_set) / profile_name / f"transporter-{fold}-s{int(seed)}.pt"
+
+
+def _set_root(root: str | os.PathLike, demo_set: str | None) -> Path:
+    """``root`` itself, or its folder for ``demo_set`` (``ssr.records.demos.demo_set_root``)."""
+    if demo_set is None:
+        return Path(root)
+    from ssr.records.demos import demo_set_root  # late: the model code does not need the demo stack
+
+    return demo_set_root(demo_set, Path(root))
+
+
 def train_fold(fold: str, profile: Profile, seed: int = 0, steps: int | None = None, n_demos: int | None = None,
                fresh: bool = False, run_root: str | os.PathLike = REPO / "runs" / "transporter",
                checkpoint_root: str | os.PathLike = REPO / "checkpoints", demo_root: str | os.PathLike = REPO / "demos",
-               progress: bool = True) -> TrainResult:
+               progress: bool = True, demo_set: str | None = None) -> TrainResult:
     """Train (or resume) fold ``fold``'s TransporterNet on its ``n_demos`` demos (default
     profile.eval.n_demos); SIGINT/SIGTERM stop it with the resume state saved (``completed`` False).
 
     Writes ``<run_root>/<profile>/<fold>/s<seed>/resume.pt`` and, when finished,
-    ``<checkpoint_root>/<profile>/transporter-<fold>-s<seed>.pt`` with its sidecar."""
+    ``<checkpoint_root>/<profile>/transporter-<fold>-s<seed>.pt`` with its sidecar; with ``demo_set``
+    it reads that set's demos under ``demo_root`` and each root is the set's (:func:`fold_paths`)."""
     from ssr.records.demos import load_demos  # late: the model code does not need the demo stack
 
     fold = check_task(fold)
     n_demos = profile.eval.n_demos if n_demos is None else int(n_demos)
     torch.set_num_threads(max(1, profile.transporter.threads))
-    demos = load_demos(fold, profile.name, n_demos, root=Path(demo_root))
+    demos = load_demos(fold, profile.name, n_demos, root=_set_root(demo_root, demo_set))
     if len(demos) < n_demos:
         raise TransporterTrainError(f"load_demos({fold!r}, {profile.name!r}, {n_demos}) returned {len(demos)} demos")
-    run_dir = Path(run_root) / profile.name / fold / f"s{int(seed)}"
+    run_dir, ckpt = fold_paths(fold, profile.name, seed, run_root, checkpoint_root, demo_set)
     with stop_on_signals() as stop:
-        return train(demos, profile, steps=steps, run_dir=run_dir,
-                     checkpoint_path=Path(checkpoint_root) / profile.name / f"transporter-{fold}-s{int(seed)}.pt",
-                     seed=int(seed), fresh=fresh, stop=stop, progress=progress)
+        return train(demos, profile, steps=steps, run_dir=run_dir, checkpoint_path=ckpt, seed=int(seed), fresh=fresh,
+                     stop=stop, progress=progress, demo_set=demo_set)

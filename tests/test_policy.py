@@ -3,7 +3,6 @@ missing demo steps and the decision record."""
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -12,6 +11,7 @@ import torch
 from ssr.core.geometry import flat_index, pixel_to_world
 from ssr.core.types import Action, Observation
 from ssr.methods.see_spot_run.policy import SSRPolicy
+from ssr.records.demos import DemoStep
 
 torch.set_num_threads(1)
 
@@ -53,13 +53,7 @@ class ConstEmbedder(PatchEmbedder):
         return torch.zeros(R, PX, PX, 4)
 
 
-@dataclass
-class Step:
-    color: np.ndarray
-    depth: np.ndarray
-    action: Action
-    progress_before: int
-    progress_after: int
+Step = DemoStep   # a demo step as the demo files hold it
 
 
 class FakeDemo:

@@ -5,7 +5,7 @@ demos on a 16 px, 2-rotation grid, as in tests/test_policy.py."""
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 
 import numpy as np
 import pytest
@@ -19,6 +19,7 @@ from ssr.methods import method_options
 from ssr.methods.options import OptionsError
 from ssr.methods.see_spot_run.options import original_code_settings, original_sigma_px
 from ssr.methods.see_spot_run.policy import SSRPolicy, copied_history, embedder_task
+from ssr.records.demos import DemoStep
 from ssr.viz.fig5 import Layout, decision_marks, steps
 
 torch.set_num_threads(1)
@@ -66,13 +67,7 @@ class Const(HistPatch):
         return torch.zeros(R_, PX, PX, 4)
 
 
-@dataclass
-class Step:
-    color: np.ndarray
-    depth: np.ndarray
-    action: Action
-    progress_before: int
-    progress_after: int
+Step = DemoStep   # a demo step as the demo files hold it
 
 
 class Demo:

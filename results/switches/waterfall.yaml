@@ -38,22 +38,13 @@ steps:
     base: default_seed0
     switch: clicked_demos
     paper: switch
-  - name: CCD reference
-    why: "CCD from the demo action a_d (paper, Alg. 2); the original code measured it from the test match"
+  - name: the original code's SSR
+    why: "the paper's SSR here; the original code's test loop in the paper (CCD: test-match reference, 6 mm smoothing, demo history copied from the current frame, no unstack grasp ASE, re-match at the demo action's rotation; L2CD: copied demo history)"
     base: default_seed0
-    switch: ccd_test_match
-    paper: switch
-    methods: [ssr_ccd]
-    quoted:
-      ssr_ccd: "115 -> 89 of 200, p = 0.003 (+23 / -49), from results/cpu seed 0: ours - original = +13.0 pp"
-  - name: distance smoothing
-    why: "none here (the paper's text); the original code blurred each distance map (sigma 3 px at 2 mm)"
-    base: default_seed0
-    switch: smooth_6mm
+    switch: original_code
     paper: switch
     methods: [ssr_ccd, ssr_l2cd]
-    quoted:
-      ssr_ccd: "115 -> 126 of 200, p = 0.22 (+39 / -28), from results/cpu seed 0: ours - original = -5.5 pp"
+    note: "method.options.original_code=true; its backprop during testing is not reproduced. Two of its parts were measured alone on results/cpu seed 0 (runs not committed): the test-match reference 115 -> 89 of 200, the smoothing 115 -> 126"
   - name: TransporterNet world
     why: the shared parallel-jaw world here; ravens with suction and changed friction in the paper
     paper: switch

@@ -313,7 +313,7 @@ def test_corrupt_or_unsidecarred_demo_is_one_line(demo_root):
 
 @pytest.mark.parametrize("args,want", [
     (["task=nope"], "error: unknown task 'nope'; valid: stack, row, unstack, vertical_square, all"),
-    (["profile=laptop"], "error: unknown profile 'laptop'; valid: cpu, paper, smoke"),
+    (["profile=laptop"], "error: unknown profile 'laptop'; valid: cpu, grid48, grid64r16, grid96, paper, smoke"),
     (["n=two"], "error: n='two' is not an integer"),
     (["tsk=row"], "error: unknown option(s) ['tsk']; valid: task=, n=, profile=, seed=, out=, demo_noise_mm=, "
                   "demo_noise_deg=, set=")])

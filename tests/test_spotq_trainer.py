@@ -134,7 +134,7 @@ def test_loss_is_huber_at_the_action_plus_the_masked_argmax_term():
 @pytest.mark.parametrize("argv,want", [
     (["task=stak"], "error: unknown task 'stak'; valid: stack, row, unstack, vertical_square, all"),
     (["task=glob(x*)"], "error: task=glob(x*) matches no task"),
-    (["profile=laptop"], "error: unknown profile 'laptop'; valid: cpu, paper, smoke"),
+    (["profile=laptop"], "error: unknown profile 'laptop'; valid: cpu, grid48, grid64r16, grid96, paper, smoke"),
     (["profile=smoke", "profile.spotq.train_actons=3"], "Key 'train_actons' not in 'SpotQCfg'"),
     (["spotq.train_actions=3"], "error: Could not override 'spotq.train_actions': Key 'spotq' not in 'PretrainCfg'"),
     (["tsk=stack"], "Key 'tsk' not in 'PretrainCfg'; see `python -m ssr.pretrain --help`"),

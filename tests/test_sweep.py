@@ -320,7 +320,8 @@ def test_unknown_names_list_the_valid_ones(capsys):
 
     for argv, want in ((["method=ssr_cc", "fold=all"], "unknown method 'ssr_cc'; valid: ssr_ccd, ssr_l2cd"),
                        (["method=oracle", "fold=stacks"], "valid: stack, row, unstack, vertical_square, all"),
-                       (["profile=laptop"], "unknown profile 'laptop'; valid: cpu, paper, smoke"),
+                       (["profile=laptop"],
+                        "unknown profile 'laptop'; valid: cpu, grid48, grid64r16, grid96, paper, smoke"),
                        (["fold=glob(x*)"], "fold=glob(x*) matches no fold"),
                        (["--cfg", "job", "method=oracle,nope"], "unknown method 'nope'"),
                        (["fold=range(2)"], "not a range"),

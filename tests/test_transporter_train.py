@@ -186,7 +186,7 @@ def test_bad_demos_are_refused():
 
 @pytest.mark.parametrize("argv,want", [
     (["fold=pyramid"], "error: unknown fold 'pyramid'; valid: stack, row, unstack, vertical_square, all"),
-    (["profile=laptop"], "error: unknown profile 'laptop'; valid: cpu, paper, smoke"),
+    (["profile=laptop"], "error: unknown profile 'laptop'; valid: cpu, grid48, grid64r16, grid96, paper, smoke"),
     (["stepz=3"], "Key 'stepz' not in 'TransporterTrainCfg'"),
 ])
 def test_cli_errors_are_one_line_naming_the_valid_choices(argv, want, capsys):

@@ -27,8 +27,9 @@ def _park_all(world, keep):
     world.progress = world.current_progress()
 
 
-def test_heightmap_geometry_block_at_known_position(cpu):
-    world = BlockWorld("stack", cpu)
+@pytest.mark.parametrize("profile", ["cpu", "grid96", "grid64r16", "grid48"])   # the grid study's profiles too
+def test_heightmap_geometry_block_at_known_position(profile):
+    world = BlockWorld("stack", load_profile(profile))
     world.reset(0)
     x, y = 0.061, -0.083
     _park_all(world, {0: ((x, y, 0.025), (0, 0, 0, 1)), 1: ((x, y, 0.075), (0, 0, 0, 1))})
@@ -42,6 +43,8 @@ def test_heightmap_geometry_block_at_known_position(cpu):
     res = 0.448 / world.px
     for lo, hi, centre in ((x_lo, x_hi, x), (y_lo, y_hi, y)):  # edges within one pixel of the block
         assert abs(lo - (centre - 0.025)) <= res and abs(hi - (centre + 0.025)) <= res
+    for n in (rows.max() - rows.min() + 1, cols.max() - cols.min() + 1):   # the 5 cm top face: 0.05 / res pixels
+        assert abs(n - 0.05 / res) <= 1.5
     assert np.all(h[h < 0.01] < 0.002)                       # the table reads as zero height
     color = world.observe().color
     assert color[r, c, 2] > color[r, c, 0]                   # block 1 (blue) is on top
@@ -180,3 +183,22 @@ def test_shifted_variant_differs_from_nominal(cpu):
     assert len(sizes) > 1 and all(abs(s - 0.05) <= 0.002 for s in sizes)
     again = BlockWorld("stack", cpu, load_env("shifted")).reset(5)   # still deterministic
     assert np.array_equal(again.color, shifted.color) and np.array_equal(again.depth, shifted.depth)
+
+
+@pytest.mark.parametrize("profile,grid", [
+    ("grid96", {"world.heightmap_px": 96, "transporter.crop_px": 48}),
+    ("grid64r16", {"world.n_rotations": 16, "transporter.n_pick_rotations": 16, "transporter.n_place_rotations": 16}),
+    ("grid48", {"world.heightmap_px": 48, "transporter.crop_px": 24})])
+def test_grid_profiles_are_the_cpu_profile_but_for_the_grid(profile, grid, tmp_path):
+    """The grid study's profiles inherit cpu (a Hydra defaults list, read the same way by load_profile)."""
+    from dataclasses import asdict
+
+    from ssr.core.config import _group_file
+    from ssr.harness.fingerprint import flatten
+
+    got, cpu = flatten(asdict(load_profile(profile))), flatten(asdict(load_profile("cpu")))
+    assert {k: v for k, v in got.items() if cpu[k] != v} == {"name": profile, **grid}
+    (tmp_path / "a.yaml").write_text("defaults: [b]\nname: a\n")
+    (tmp_path / "b.yaml").write_text("defaults: [a]\nname: b\n")
+    with pytest.raises(ValueError, match="includes itself"):
+        _group_file(tmp_path / "a.yaml")

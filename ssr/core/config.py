@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 from omegaconf import OmegaConf
 
@@ -141,13 +141,34 @@ class EnvCfg:
     block_size_spread_m: float = bounded(0.0, 0.0, 0.02, hi_open=True)  # per-block side changed by U[-s, s]
 
 
-def _load(schema, path: Path, overrides: dict | None = None):
+def _group_file(path: Path, seen: tuple[Path, ...] = ()) -> Any:
+    """A group config file with its ``defaults`` list applied as Hydra composes it within one
+    group: each listed config of the same folder first (recursively), then the file itself
+    (``_self_``, last when not listed), so ``profile=grid96`` and ``load_profile("grid96")`` agree."""
     if not path.exists():
         valid = sorted(p.stem for p in path.parent.glob("*.yaml"))
         raise ValueError(f"unknown {path.parent.name} {path.stem!r}; valid: {', '.join(valid)}")
+    if path in seen:
+        raise ValueError(f"{path}: its defaults list includes itself ({' -> '.join(p.stem for p in (*seen, path))})")
+    own = OmegaConf.load(path)
+    defaults = list(own.pop("defaults", None) or [])
+    if "_self_" not in defaults:
+        defaults.append("_self_")
+    parts = []
+    for entry in defaults:
+        if entry == "_self_":
+            parts.append(own)
+        elif isinstance(entry, str):
+            parts.append(_group_file(path.parent / f"{entry}.yaml", (*seen, path)))
+        else:
+            raise ValueError(f"{path}: defaults may list configs of its own folder by name only, got {entry!r}")
+    return OmegaConf.merge(*parts)
+
+
+def _load(schema, path: Path, overrides: dict | None = None):
     base = OmegaConf.structured(schema)
     OmegaConf.set_struct(base, True)
-    cfg = OmegaConf.merge(base, OmegaConf.load(path), overrides or {})
+    cfg = OmegaConf.merge(base, _group_file(path), overrides or {})
     return OmegaConf.to_object(cfg)
 
 

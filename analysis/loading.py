@@ -36,6 +36,10 @@ or "project" (the earlier rule: a topple keeps the progress before the toppling 
 recorded value is kept in ``max_progress_raw`` and the rule in ``topple_scoring``, so validating
 validated rows again gives the same values (docs/original_protocol.md).
 
+Scene sets (:data:`SCENE_SETS`): named ranges of trial indices ("test": 0-49, the committed
+scenes; "replication": 50-99); other indices are the set "other". tables.py shows each set present
+and the sets pooled when the rows hold more than one.
+
 This module sits above ``analysis.metrics`` (pure functions, imported here) and below
 ``analysis.summary`` and ``analysis.tables``.
 """
@@ -574,3 +578,53 @@ def load_trials(runs_dirs: Iterable[Path | str] = (),
         return frames[0]
     return validate_trials(pd.concat(frames, ignore_index=True), source="all inputs",
                            topple_scoring=topple_scoring)
+
+
+# --- scene sets ------------------------------------------------------------------------------
+# Trial t of a fold is the same seeded scene for every method, env and policy seed, so a range of
+# trial indices names a set of scenes. "test" is the committed set; "replication" is a second,
+# disjoint set of as many scenes, run later (ssr.sweep first_trial=50 trials=50) to check that a
+# finding is not a property of one set of 50 scenes.
+SCENE_SETS: dict[str, range] = {"test": range(0, 50), "replication": range(50, 100)}
+# Trials in neither set (a sweep of trials=200, say) form one more set rather than an error: a
+# folder that builds today keeps building, and those scenes are never counted as either named set.
+OTHER_SCENES = "other"
+POOLED_SCENES = "pooled"  # every set present together (test + replication: 100 scenes per task)
+SCENE_COL = "scenes"
+
+
+def scene_set(trial: int) -> str:
+    """The name of the scene set that trial index ``trial`` belongs to (OTHER_SCENES if none)."""
+    return next((name for name, trials in SCENE_SETS.items() if trial in trials), OTHER_SCENES)
+
+
+def scene_set_names() -> tuple[str, ...]:
+    """Every set a trial can belong to, in display order (the named sets, then OTHER_SCENES)."""
+    return (*SCENE_SETS, OTHER_SCENES)
+
+
+def describe_scene_set(name: str) -> str:
+    """One set's trial range in words, e.g. "trials 0-49"; POOLED_SCENES: "every set together"."""
+    spans = {n: f"{r[0]}-{r[-1]}" for n, r in SCENE_SETS.items()}
+    if name in spans:
+        return f"trials {spans[name]}"
+    if name == OTHER_SCENES:
+        return f"trials outside {', '.join(spans.values())}"
+    if name == POOLED_SCENES:
+        return "every set together"
+    raise ValueError(f"unknown scene set {name!r}; expected one of "
+                     f"{', '.join((*scene_set_names(), POOLED_SCENES))}")
+
+
+def scene_sets_present(trials: pd.DataFrame) -> list[str]:
+    """The scene sets that validated rows' trial indices fall in, in display order."""
+    seen = {scene_set(int(t)) for t in trials["trial"].unique()}
+    return [name for name in scene_set_names() if name in seen]
+
+
+def in_scene_set(trials: pd.DataFrame, name: str) -> pd.DataFrame:
+    """The rows of scene set ``name`` (POOLED_SCENES: every row), index reset."""
+    if name == POOLED_SCENES:
+        return trials.reset_index(drop=True)
+    describe_scene_set(name)  # rejects an unknown name
+    return trials[trials["trial"].map(lambda t: scene_set(int(t)) == name)].reset_index(drop=True)

@@ -76,9 +76,12 @@ def _drift(da: dict, db: dict) -> str:
             if gaps:
                 parts.append(f"max |d{name}| {max(gaps):.3g}")
     if isinstance(da.get("A"), list) and isinstance(db.get("A"), list):
-        moved = [f"{i}.{j}" for i, (ra, rb) in enumerate(zip(da["A"], db["A"]))
+        moved = [(i, j) for i, (ra, rb) in enumerate(zip(da["A"], db["A"]))
                  for j, (x, y) in enumerate(zip(ra, rb)) if x != y]
-        parts.append(f"matches moved in pair(s) {', '.join(moved)}" if moved else "no pair's match moved")
+        l2a, l2b = da.get("l2cd"), db.get("l2cd")
+        shown = [f"{i}.{j}" + (f" (l2cd {l2a[i][j]:.4g} -> {l2b[i][j]:.4g})" if l2a and l2b else "")
+                 for i, j in moved]
+        parts.append(f"matches moved in pair(s) {', '.join(shown)}" if moved else "no pair's match moved")
     if "chosen" in da and "chosen" in db:
         parts.append(f"chosen pair {da['chosen']} -> {db['chosen']}")
     if "n_tied" in da:

@@ -3,6 +3,7 @@
     python analysis/tables.py [RUNS_DIR ...] [--trials FILE] [--format markdown|latex|csv|json]
                               [--out DIR] [--topple-scoring original|project] [--compare A,B ...]
                               [--columns count,rate,interval,paper,diff,sd] [--waterfall FILE|none]
+                              [--scenes test|replication|other|pooled]
 
 RUNS_DIR defaults to runs/latest if it exists, else runs/. Table 2: per task x method x env;
 Table 4: per method x env, averaged over tasks, split into results and costs; Table 5: SSR-CCD
@@ -35,6 +36,13 @@ one measured switch at a time) when the tables hold a method of the waterfall's 
 profile (--waterfall: another manifest, or none; default results/switches/waterfall.yaml).
 --format latex writes paper-ready tables (analysis/latex.py); --columns chooses which parts of
 each metric they show.
+
+Scene sets (``analysis.loading.SCENE_SETS``: test = trials 0-49, replication = 50-99, other = the
+rest): rows of one set give the tables above, unchanged. Rows of several give each table on each
+set and pooled, with a ``scenes`` column (markdown: "Scenes"), and a table of the sets on which
+each of the paper's orderings holds (:func:`build_by_scenes`); latex then needs --scenes, which
+also picks one set (or pooled: every trial as one set) for any format. The figures and the
+waterfall show the pooled Table 4.
 """
 from __future__ import annotations
 
@@ -43,20 +51,30 @@ import math
 import sys
 import warnings
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Callable, Iterable, Sequence
 
 import pandas as pd
 
-from analysis import latex, metrics, orderings, paper, render, summary, waterfall
+from analysis import latex, metrics, orderings, paper, render, scene_sets, summary, waterfall
 from analysis.loading import (
     DEFAULT_SCORING,
+    POOLED_SCENES,
     UNKNOWN_PROFILE,
     AnalysisWarning,
     TrialDataError,
     default_runs_dir,
     load_trials,
+    scene_set_names,
+    scene_sets_present,
     validate_trials,
     warn,
+)
+from analysis.scene_sets import (
+    has_scene_sets,
+    pick_scenes,
+    pooled,
+    scene_document,
+    write_scene_files,
 )
 from ssr.core.config import TASKS
 
@@ -180,8 +198,8 @@ def parse_compare(specs: Sequence[str], methods: Iterable[str]
     return pairs, None
 
 
-def paired_comparisons(trials: pd.DataFrame, family: Sequence[tuple[str, str]] | None = None
-                       ) -> pd.DataFrame:
+def paired_comparisons(trials: pd.DataFrame, family: Sequence[tuple[str, str]] | None = None,
+                       scenes: str | None = None) -> pd.DataFrame:
     """Paired exact tests of each (method_a, method_b) of ``family`` (default
     :func:`comparison_family` of the methods with trials), per (profile, env, task) and pooled
     ("all"), Holm-adjusted over all rows; pairs are trials with the same (profile, task, env,
@@ -190,9 +208,10 @@ def paired_comparisons(trials: pd.DataFrame, family: Sequence[tuple[str, str]] |
     b10: pairs where method_a succeeded and method_b failed; b01 the reverse. p is the exact
     sign-flip test with the scene (task, trial) as the unit (``metrics.clustered_sign_test``):
     the pairs of several policy seeds on one scene are not independent. With one seed this is
-    the exact McNemar test.
+    the exact McNemar test. ``scenes``: the scene set the rows are, named in the warnings.
     """
     trials, rows = validate_trials(trials), []
+    say = (lambda msg: warn(f"{scenes} scenes: {msg}")) if scenes else warn
     if family is None:
         family = comparison_family(trials["method"].unique())
     for a, b in family:
@@ -200,19 +219,19 @@ def paired_comparisons(trials: pd.DataFrame, family: Sequence[tuple[str, str]] |
         if A.empty or B.empty:
             continue
         if A.duplicated(PAIR_KEY).any() or B.duplicated(PAIR_KEY).any():
-            warn(f"cannot pair {a} with {b}: several rows share a {tuple(PAIR_KEY)} (two folds "
-                 "with one task?)")
+            say(f"cannot pair {a} with {b}: several rows share a {tuple(PAIR_KEY)} (two folds "
+                "with one task?)")
             continue
         pairs = A.merge(B, on=PAIR_KEY, suffixes=("_a", "_b"))
         if pairs.empty:
-            warn(f"{a} vs {b}: no trials share a {tuple(PAIR_KEY)}, so there is nothing to pair "
-                 f"(profiles {sorted(set(A['profile']))} vs {sorted(set(B['profile']))}, envs "
-                 f"{sorted(set(A['env']))} vs {sorted(set(B['env']))})")
+            say(f"{a} vs {b}: no trials share a {tuple(PAIR_KEY)}, so there is nothing to pair "
+                f"(profiles {sorted(set(A['profile']))} vs {sorted(set(B['profile']))}, envs "
+                f"{sorted(set(A['env']))} vs {sorted(set(B['env']))})")
             continue
-        _warn_unpaired(a, b, A, B, pairs)
+        _warn_unpaired(a, b, A, B, pairs, say)
         if (pairs["seed_a"] != pairs["seed_b"]).any():
-            warn(f"{a} vs {b}: {int((pairs['seed_a'] != pairs['seed_b']).sum())} matched trials "
-                 "have different scene seeds (not the same scenes)")
+            say(f"{a} vs {b}: {int((pairs['seed_a'] != pairs['seed_b']).sum())} matched trials "
+                "have different scene seeds (not the same scenes)")
         groups = [(pr, e, t, g) for (pr, e, t), g in pairs.groupby(["profile", "env", "task"],
                                                                     sort=False)]
         groups += [(pr, e, "all", g) for (pr, e), g in pairs.groupby(["profile", "env"],
@@ -232,15 +251,16 @@ def paired_comparisons(trials: pd.DataFrame, family: Sequence[tuple[str, str]] |
     return out
 
 
-def _warn_unpaired(a: str, b: str, A: pd.DataFrame, B: pd.DataFrame, pairs: pd.DataFrame) -> None:
+def _warn_unpaired(a: str, b: str, A: pd.DataFrame, B: pd.DataFrame, pairs: pd.DataFrame,
+                   say: Callable[[str], None] = warn) -> None:
     """One warning when trials of a (profile, env) that both methods ran have no partner (other
     policy seeds or trial ranges): the paired test leaves them out, unlike Tables 2 and 4."""
     shared = A[["profile", "env"]].drop_duplicates().merge(B[["profile", "env"]].drop_duplicates())
     n_a, n_b = (len(X.merge(shared)) for X in (A, B))
     if len(pairs) < max(n_a, n_b):
-        warn(f"{a} vs {b}: {n_a - len(pairs)} of {n_a} {a} trials and {n_b - len(pairs)} of {n_b} {b} "
-             f"trials have no partner with the same {tuple(PAIR_KEY)} and are left out of the paired "
-             "test (different policy seeds or trial ranges)")
+        say(f"{a} vs {b}: {n_a - len(pairs)} of {n_a} {a} trials and {n_b - len(pairs)} of {n_b} {b} "
+            f"trials have no partner with the same {tuple(PAIR_KEY)} and are left out of the paired "
+            "test (different policy seeds or trial ranges)")
 
 
 def coverage_warning(trials: pd.DataFrame) -> str | None:
@@ -274,15 +294,21 @@ def profile_warning(tables: dict[str, pd.DataFrame]) -> str | None:
             "paper's settings (profile=paper): the differences include that profile's scale-down")
 
 
-def build_all(trials: pd.DataFrame, family: Sequence[tuple[str, str]] | None = None
-              ) -> dict[str, pd.DataFrame]:
+def build_all(trials: pd.DataFrame, family: Sequence[tuple[str, str]] | None = None,
+              scenes: str | None = None) -> dict[str, pd.DataFrame]:
     """All tables, the paired comparisons of ``family`` (None: the default family) and the
-    paper's orderings, from per-trial rows."""
+    paper's orderings, from per-trial rows (``scenes``: their scene set, named in warnings)."""
     trials = validate_trials(trials)
     t2 = build_table2(trials)
     return {"table2": t2, "table4": build_table4(trials), "table5": build_table5(trials, t2),
-            "comparisons": paired_comparisons(trials, family),
+            "comparisons": paired_comparisons(trials, family, scenes),
             "orderings": orderings.build_orderings(trials)}
+
+
+def build_by_scenes(trials: pd.DataFrame, family: Sequence[tuple[str, str]] | None = None
+                    ) -> dict[str, pd.DataFrame]:
+    """:func:`build_all` on each scene set and pooled (``analysis.scene_sets.build_by_scenes``)."""
+    return scene_sets.build_by_scenes(validate_trials(trials), build_all, family)
 
 
 def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -306,6 +332,10 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--waterfall", metavar="FILE", help="with --out: the manifest of waterfall.md "
                     "and .png (default: this repository's results/switches/waterfall.yaml when "
                     "present); none: write no waterfall")
+    ap.add_argument("--scenes", choices=[*scene_set_names(), POOLED_SCENES], help="the tables of "
+                    "one scene set only (test: trials 0-49, replication: 50-99, other: the rest; "
+                    "pooled: all trials as one set). Default: each set present and pooled, when "
+                    "the runs hold more than one")
     return ap.parse_args(argv)
 
 
@@ -382,10 +412,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         trials, rc = load_or_explain(dirs, args.trials, args.topple_scoring)
         if trials is None:
             return rc
+        if args.scenes is not None:
+            trials, msg = pick_scenes(trials, args.scenes)
+            if msg:
+                return _error(msg)
+        elif args.format == "latex" and len(held := scene_sets_present(trials)) > 1:
+            return _error(f"--format latex lays out one scene set and these runs hold {' and '.join(held)}: "
+                          f"add --scenes {', '.join(held)} or {POOLED_SCENES}")
         family, msg = parse_compare(args.compare, trials["method"].unique())
         if msg:
             return _error(msg)
-        tables = build_all(trials, family or None)
+        tables = build_all(trials, family or None) if args.scenes == POOLED_SCENES \
+            else build_by_scenes(trials, family or None)
         note = profile_warning(tables)
         if note:
             warn(note)
@@ -395,14 +433,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.format == "latex":
             for msg in latex.width_warnings(tables, parts):
                 warn(msg)
-    text = render.document(tables, args.format, [n for n in (note, coverage) if n], parts)
+    notes = [n for n in (note, coverage) if n]
+    several = has_scene_sets(tables)
+    text = scene_document(tables, args.format, notes) if several \
+        else render.document(tables, args.format, notes, parts)
     print(text, end="")
     if args.out is not None:
-        written = render.write_files(tables, args.format, args.out, text, parts)
+        written = write_scene_files(tables, args.format, args.out, text) if several \
+            else render.write_files(tables, args.format, args.out, text, parts)
         from analysis.figure import write_figures
-        written += write_figures(tables["table4"], summary.run_scores(trials), args.out)
+        table4 = pooled(tables["table4"])  # the figures and the waterfall show every scene
+        written += write_figures(table4, summary.run_scores(trials), args.out)
         if manifest is not None:
-            written += waterfall.write_waterfall(tables["table4"], args.out, manifest)
+            written += waterfall.write_waterfall(table4, args.out, manifest)
         for path in written:
             print(f"wrote {path}", file=sys.stderr)
     return 0

@@ -45,7 +45,7 @@ def test_identical_records_decisions_physics_and_other_inputs_are_told_apart(tmp
     assert kinds == {0: ("identical", None), 1: ("decision", 1), 2: ("physics", 2)}
     assert other == [("ssr_ccd", "row", 0, 3)]        # different inputs: not a reproduction
     detail = next(c.detail for c in comparisons if c.kind == "decision")
-    assert detail == "max |dl2cd| 0.125; matches moved in pair(s) 0.1; chosen pair 1 -> 0"
+    assert detail == "max |dl2cd| 0.125; matches moved in pair(s) 0.1 (l2cd 0.75 -> 0.875); chosen pair 1 -> 0"
     text = reproduce.report(comparisons, other, a, b)
     assert ("3 trials with the same fingerprint: 1 identical, 1 with a different decision, "
             "1 with different physics") in text

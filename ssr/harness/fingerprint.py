@@ -37,10 +37,9 @@ FORMAT = 1
 # are among them; when set, the path is in the options and the file's sha256 in ``files``.
 OMITTED_AT_DEFAULT: dict[str, Any] = {
     "checkpoint": None, "embedders": None,
-    # SSR's original-code switches (issue 21) and its score quantum
+    # SSR's original-code switches and its demo set (issue 21)
     "original_code": False, "demo_history": "real", "drop_unstack_grasp": False,
-    "rematch_rotations": "all",
-    "score_quantum": None, "demo_set": None,
+    "rematch_rotations": "all", "demo_set": None,
 }
 NOT_DECIDING = ("profile.eval.trials", "profile.spotq.checkpoint_every_s", "profile.spotq.threads",
                 "profile.transporter.checkpoint_every_s", "profile.transporter.threads",

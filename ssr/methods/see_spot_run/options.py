@@ -24,6 +24,7 @@ FINETUNED_LAYERS = ("all", "head")   # the values of ssr.methods.spotq.finetune.
 ORIGINAL_SIGMA_M = 3 * 0.002         # the original CCD's Gaussian: 3 px on its 2 mm heightmap
 DROPPED_GRASP_TASK = "unstack"       # the policy whose grasp ASE the original's CCD path never stored
 
+
 def check_original_code(original_code: bool, smooth_sigma_px: float) -> None:
     """ValueError (one line) for a combination of the original-code switches that cannot run."""
     if original_code and smooth_sigma_px != 0.0:

@@ -24,9 +24,10 @@ The original code's handicaps (``docs/original_code.md``; all off by default):
 ``demo_history="copies"`` embeds each demo frame with its depth-history channels replaced by
 copies of the current one (live frames keep their real history); ``drop_unstack_grasp`` (CCD)
 leaves the unstack policy out of every grasp decision, so its pairs are not in that decision's
-record; ``original_code`` sets them with the original's CCD reference and smoothing
-(``ssr.methods.see_spot_run.options.original_code_settings``). The original's backprop during testing is not reproduced
-(``docs/original_code.md`` says why).
+record; ``rematch_rotations="demo_action"`` (CCD) searches the re-match at the demo action's
+rotation only; ``original_code`` sets them with the original's CCD reference and smoothing
+(``ssr.methods.see_spot_run.options.original_code_settings``). The original's backprop during
+testing is not reproduced (``docs/original_code.md`` says why).
 """
 from __future__ import annotations
 
@@ -136,8 +137,8 @@ class SSRPolicy:
     the action grid (A = n_rotations * px * px). mask_fn: ``(height (px, px) float32 m,
     primitive, place_dilation_m, px) -> (px, px) bool``; default ``ssr.methods.spotq.masks.action_mask``.
     masks: apply the masks to live and demo maps (the original's behaviour); False = ablation.
-    original_code, demo_history, drop_unstack_grasp: the original code's handicaps (module
-    docstring).
+    original_code, demo_history, drop_unstack_grasp, rematch_rotations: the original code's
+    handicaps (module docstring).
     tie_break: "first" (the original's argmin order) or "l2cd" (exact CCD ties broken by L2CD).
     exact: build the full float64 distance maps (``ssr.methods.see_spot_run.correspond``'s reference; the same
     decisions, slower: for benchmarking).

@@ -182,3 +182,48 @@ def test_upsampling_only_the_cropped_cells_is_bit_identical(px, zoom, stride):
     lo, hi, _ = net._low_rows
     if px in (64, 96, 224):                             # the cpu grid and the grid study's: fewer rows upsampled
         assert hi - lo < low
+
+
+def _source_coords(angle: float, side: int) -> tuple[np.ndarray, np.ndarray]:
+    """Float64 source (col, row) pixel coordinates of a content rotation by ``angle``."""
+    n = (2 * np.arange(side) + 1) / side - 1
+    yn, xn = np.meshgrid(n, n, indexing="ij")
+    c, s = math.cos(-angle), math.sin(-angle)
+    return ((c * xn - s * yn + 1) * side - 1) / 2, ((s * xn + c * yn + 1) * side - 1) / 2
+
+
+@pytest.mark.parametrize("side", [46, 92])
+def test_rotation_is_grid_sample_except_at_half_pixel_ties(side):
+    """``rotate`` reads the pixel float32 ``grid_sample`` reads, except where the source point
+    lies within float32 rounding of a half-pixel boundary (where kernels disagree)."""
+    from ssr.methods.spotq.network import rotation_theta
+    torch.manual_seed(0)
+    x = torch.rand(1, 1, side, side)
+    for r in range(16):
+        th = rotation_angle(r, 16)
+        a = torch.tensor([-th], dtype=torch.float32)
+        grid = torch.nn.functional.affine_grid(rotation_theta(-a), [1, 1, side, side], align_corners=False)
+        ref = torch.nn.functional.grid_sample(x, grid, mode="nearest", align_corners=False)[0, 0]
+        out = rotate(x, a)[0, 0]
+        differ = (out != ref).numpy()
+        sx, sy = _source_coords(float(a), side)
+        near_tie = (np.abs(np.abs(sx - np.floor(sx)) - 0.5) < 1e-4) | (np.abs(np.abs(sy - np.floor(sy)) - 0.5) < 1e-4)
+        assert not (differ & ~near_tie).any(), f"rotation {r}: differs away from a half-pixel tie"
+        assert differ.sum() <= 2 * side   # the ties lie on the centre row / column or a diagonal
+
+
+def test_rotation_does_not_depend_on_the_cpu_kernel():
+    """The same rotated images under torch's plain (non-vectorised) kernels as under this
+    machine's (float32 ``grid_sample`` differs at 315 deg on 2 of 92 x 92 pixels on AVX2)."""
+    import os
+    import subprocess
+    import sys
+    code = ("import hashlib, torch; from ssr.core.geometry import rotation_angle; "
+            "from ssr.methods.spotq.network import rotate\n"
+            "x = torch.arange(92 * 92, dtype=torch.float32).reshape(1, 1, 92, 92).expand(16, 1, 92, 92)\n"
+            "a = torch.tensor([-rotation_angle(r, 16) for r in range(16)], dtype=torch.float32)\n"
+            "print(hashlib.sha256(rotate(x, a).numpy().tobytes()).hexdigest())")
+    runs = {level: subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                                  env=dict(os.environ, **({"ATEN_CPU_CAPABILITY": level} if level else {})))
+            for level in ("default", None)}
+    assert runs["default"].stdout.strip() == runs[None].stdout.strip()

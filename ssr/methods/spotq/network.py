@@ -11,7 +11,7 @@ Pipeline for rotation r of R, theta_r = 2 pi r / R (``geometry.rotation_angle``)
    "small", 2 for "densenet121" as in the original) and zero-padded to side S, the smallest
    multiple of the trunk stride >= zoom * px * sqrt(2), before normalisation (so padding becomes
    the normalised value of a black, zero-height pixel, as in the original).
-2. The padded input is rotated by -theta_r (``grid_sample``, nearest), so that an object at
+2. The padded input is rotated by -theta_r (nearest, ``rotate``), so that an object at
    world yaw theta_r appears at yaw 0: the network always judges a gripper at yaw 0.
 3. Trunks + head up to the ASE, at side S / stride.
 4. The ASE is rotated back by +theta_r (nearest), upsampled bilinearly by stride / zoom and the
@@ -64,7 +64,8 @@ def padded_side(px: int, zoom: int, stride: int) -> int:
 
 
 def rotation_theta(angles: torch.Tensor) -> torch.Tensor:
-    """(B,) radians -> (B, 2, 3) affine_grid matrices that rotate image content by -angle.
+    """(B,) radians -> (B, 2, 3) affine_grid matrices that rotate image content by -angle
+    (the reference that ``rotate`` follows in float64; tests compare the two).
 
     ``grid_sample`` reads output point q from input point theta @ q; theta = R(+angle) thus
     moves content by R(-angle). Pass -angle to rotate content by +angle."""
@@ -74,21 +75,42 @@ def rotation_theta(angles: torch.Tensor) -> torch.Tensor:
 
 
 @functools.lru_cache(maxsize=256)
-def _rotation_grid(angles: tuple[float, ...], shape: tuple[int, ...], dtype: torch.dtype,
-                   device: str) -> torch.Tensor:
-    """The (B, H, W, 2) sampling grid that rotates content by ``angles``: a few rotations and
-    shapes recur every forward, so each grid is built once (the same tensor, bit for bit)."""
-    theta = rotation_theta(-torch.tensor(angles, dtype=torch.float32, device=device)).to(dtype)
-    return F.affine_grid(theta, list(shape), align_corners=False)
+def _rotation_index(angles: tuple[float, ...], side: int, device: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, side * side) int64 flat source pixels and (B, 1, side * side) bool "inside" of a
+    nearest-neighbour rotation of square images' content by ``angles`` (radians).
+
+    Each output pixel reads the source pixel that ``grid_sample(mode="nearest",
+    align_corners=False)`` would read through ``affine_grid(rotation_theta(-angle))``, but the
+    coordinates are computed here in float64 from the C library's scalar cos / sin and IEEE
+    multiply / add, then rounded half to even once. ``grid_sample`` computes them in float32,
+    and its vectorised and scalar kernels round differently: a coordinate next to a half-pixel
+    boundary then flips to the neighbouring pixel, so two CPUs fed the same network different
+    inputs (measured: 2 of 8464 pixels at 315 deg, enough to change a trial). These indices are
+    the same on every machine. Built once per rotation set and side."""
+    cos_sin = [(math.cos(-a), math.sin(-a)) for a in angles]             # scalar libm, not SIMD
+    c = torch.tensor([cs[0] for cs in cos_sin], dtype=torch.float64)[:, None, None]
+    s = torch.tensor([cs[1] for cs in cos_sin], dtype=torch.float64)[:, None, None]
+    n = (2 * torch.arange(side, dtype=torch.float64) + 1) / side - 1      # pixel centres in [-1, 1]
+    yn, xn = torch.meshgrid(n, n, indexing="ij")                          # rows = y, cols = x
+    gx, gy = c * xn - s * yn, s * xn + c * yn                             # (B, side, side) source
+    ix = torch.round(((gx + 1) * side - 1) / 2)
+    iy = torch.round(((gy + 1) * side - 1) / 2)
+    inside = (ix >= 0) & (ix <= side - 1) & (iy >= 0) & (iy <= side - 1)
+    flat = (iy.clamp(0, side - 1) * side + ix.clamp(0, side - 1)).to(torch.int64)
+    return flat.reshape(len(angles), -1).to(device), inside.reshape(len(angles), 1, -1).to(device)
 
 
 def rotate(x: torch.Tensor, content_angle: torch.Tensor) -> torch.Tensor:
     """Rotate (B, C, H, W) square images' content by ``content_angle`` (B,) radians
     counter-clockwise in the (col, row) = world (x, y) frame, about the image centre, with
-    nearest-neighbour sampling and zeros outside."""
+    nearest-neighbour sampling and zeros outside (:func:`_rotation_index`; differentiable in x)."""
+    B, C, H, W = x.shape
+    if H != W:
+        raise ValueError(f"rotate takes square images, got {H} x {W}")
     angles = tuple(float(a) for a in content_angle.detach().to(torch.float32).cpu().reshape(-1))
-    grid = _rotation_grid(angles, tuple(x.shape), x.dtype, str(x.device))
-    return F.grid_sample(x, grid, mode="nearest", padding_mode="zeros", align_corners=False)
+    idx, inside = _rotation_index(angles, H, str(x.device))
+    out = torch.gather(x.reshape(B, C, H * W), 2, idx[:, None, :].expand(B, C, H * W))
+    return torch.where(inside, out, torch.zeros((), dtype=x.dtype, device=x.device)).reshape(B, C, H, W)
 
 
 class PrimitiveNet(nn.Module):

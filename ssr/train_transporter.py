@@ -79,13 +79,12 @@ def resolve(cfg: DictConfig) -> TransporterTrainCfg:
 
 
 def _paths(c: TransporterTrainCfg) -> tuple[Path, Path]:
-    """(resume state, checkpoint) of a job, as ``ssr.methods.transporter.train.fold_paths`` places
-    them (written out here: that module brings torch, and Ctrl-C's summary needs only the paths)."""
-    from ssr.records.demos import demo_set_root
+    """(resume state, checkpoint) of a job (``ssr.methods.transporter.layout``, torch-free)."""
+    from ssr.methods.training import RESUME_FILE
+    from ssr.methods.transporter.layout import fold_paths
 
-    run = demo_set_root(c.demo_set, REPO / c.run_dir) / c.profile.name / c.fold / f"s{c.seed}" / "resume.pt"
-    ckpt = demo_set_root(c.demo_set, REPO / c.checkpoint_dir) / c.profile.name / f"transporter-{c.fold}-s{c.seed}.pt"
-    return run, ckpt
+    run_dir, ckpt = fold_paths(c.fold, c.profile.name, c.seed, REPO / c.run_dir, REPO / c.checkpoint_dir, c.demo_set)
+    return run_dir / RESUME_FILE, ckpt
 
 
 def _demo_shas(c: TransporterTrainCfg, n: int) -> list[str] | None:

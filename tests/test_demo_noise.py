@@ -171,7 +171,8 @@ def test_transporter_trains_on_a_set_beside_the_shipped_checkpoint(sets, tmp_pat
     from ssr.core.checkpoints import CheckpointError
     from ssr.harness.sweeper import BadInput
     from ssr.methods.transporter.agent import build_transporter
-    from ssr.methods.transporter.train import fold_paths, train_fold
+    from ssr.methods.transporter.layout import fold_paths
+    from ssr.methods.transporter.train import train_fold
     from ssr.train_transporter import _finished, _paths, resolve
 
     prof = load_profile("smoke")
@@ -200,3 +201,14 @@ def test_transporter_trains_on_a_set_beside_the_shipped_checkpoint(sets, tmp_pat
     assert _finished(ckpt, c, 2) is None
     with pytest.raises(BadInput, match="a set name is one plain folder name"):
         resolve(compose("train_transporter", f"fold={TASK}", "profile=smoke", "demo_set=.hidden", *dirs))
+
+
+@pytest.mark.slow
+def test_transporter_layout_loads_without_torch():
+    """The training CLI names its paths (its checks, the Ctrl-C summary) without loading torch."""
+    import subprocess
+    import sys
+    code = ("import sys, ssr.train_transporter, ssr.methods.transporter.layout; "
+            "print(sorted(m for m in ('torch', 'ssr.methods.transporter.train') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

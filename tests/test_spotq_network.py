@@ -212,6 +212,7 @@ def test_rotation_is_grid_sample_except_at_half_pixel_ties(side):
         assert differ.sum() <= 2 * side   # the ties lie on the centre row / column or a diagonal
 
 
+@pytest.mark.slow
 def test_rotation_does_not_depend_on_the_cpu_kernel():
     """The same rotated images under torch's plain (non-vectorised) kernels as under this
     machine's (float32 ``grid_sample`` differs at 315 deg on 2 of 92 x 92 pixels on AVX2)."""

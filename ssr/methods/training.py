@@ -57,6 +57,9 @@ def stop_on_signals(note: str = "saving the resume state after this step") -> It
             signal.signal(s, h)
 
 
+RESUME_FILE = "resume.pt"   # a run's resume state, in its run_dir
+
+
 class TrainingRun(ABC):
     """A resumable training run: subclasses say what one unit of work is and what their state is."""
 
@@ -65,7 +68,7 @@ class TrainingRun(ABC):
 
     @property
     def resume_path(self) -> Path:
-        return Path(self.run_dir) / "resume.pt"
+        return Path(self.run_dir) / RESUME_FILE
 
     @abstractmethod
     def units_done(self) -> int: ...

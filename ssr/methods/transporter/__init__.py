@@ -1,9 +1,7 @@
 """TransporterNet baseline (Zeng et al. 2020) in PyTorch, trained on the test task's demonstrations.
 
 Modules: augment (SE(2) warps and the sign convention), attention (pick), transport (place),
-network (FCN, normalisation, TransporterModel), train (demos -> checkpoint), agent (policy + builder).
+network (FCN, normalisation, TransporterModel), train (demos -> checkpoint), agent (policy + builder),
+layout (where runs and checkpoints live). Importing the package itself loads nothing, so the
+torch-free ``layout`` can be imported without torch.
 """
-from ssr.methods.transporter.agent import TransporterPolicy, build_transporter
-from ssr.methods.transporter.network import TransporterModel
-
-__all__ = ["TransporterModel", "TransporterPolicy", "build_transporter"]

@@ -16,19 +16,15 @@ from pathlib import Path
 
 import torch
 
-from ssr.core.checkpoints import REPO, CheckpointError, load_checkpoint
+from ssr.core.checkpoints import CheckpointError, load_checkpoint
 from ssr.core.config import Profile, check_task, load_profile
 from ssr.core.types import Action, Observation
+from ssr.methods.transporter.layout import checkpoint_path
 from ssr.methods.transporter.network import FORMAT, TransporterModel, preprocess
 
 
 def train_command(fold: str, profile_name: str, seed: int = 0) -> str:
     return f"python -m baselines.transporter.train fold={fold} profile={profile_name} seed={int(seed)}"
-
-
-def checkpoint_path(fold: str, profile_name: str, seed: int = 0) -> Path:
-    """``checkpoints/<profile>/transporter-<fold>-s<seed>.pt`` (seed: the training seed)."""
-    return REPO / "checkpoints" / profile_name / f"transporter-{fold}-s{int(seed)}.pt"
 
 
 def load_model(path: str | os.PathLike, make_cmd: str | None = None,

@@ -30,6 +30,7 @@ from ssr.core.config import Profile, check_task
 from ssr.core.types import Action
 from ssr.methods.training import TrainingRun, load_state, save_state, stop_on_signals
 from ssr.methods.transporter.augment import sample_se2, se2_warp_image
+from ssr.methods.transporter.layout import CHECKPOINT_ROOT, RUN_ROOT, fold_paths, set_root
 from ssr.methods.transporter.network import FORMAT, TransporterModel, preprocess
 
 
@@ -261,40 +262,22 @@ def train(demos: Sequence, profile: Profile, *, steps: int | None = None, run_di
     return TrainResult(run.model, run.step, True, run.losses, sidecar, path)
 
 
-def fold_paths(fold: str, profile_name: str, seed: int, run_root: str | os.PathLike, checkpoint_root: str | os.PathLike,
-               demo_set: str | None = None) -> tuple[Path, Path]:
-    """(run dir of the resume state, checkpoint file) of one fold and seed: ``<run_root>/<profile>/<fold>/s<seed>``
-    and ``<checkpoint_root>/<profile>/transporter-<fold>-s<seed>.pt``, each root moved to
-    ``<root>/sets/<demo_set>/`` for a demo set's run."""
-    run_dir = _set_root(run_root, demo_set) / profile_name / fold / f"s{int(seed)}"
-    return run_dir, _set_root(checkpoint_root, demo_set) / profile_name / f"transporter-{fold}-s{int(seed)}.pt"
-
-
-def _set_root(root: str | os.PathLike, demo_set: str | None) -> Path:
-    """``root`` itself, or its folder for ``demo_set`` (``ssr.records.demos.demo_set_root``)."""
-    if demo_set is None:
-        return Path(root)
-    from ssr.records.demos import demo_set_root  # late: the model code does not need the demo stack
-
-    return demo_set_root(demo_set, Path(root))
-
-
 def train_fold(fold: str, profile: Profile, seed: int = 0, steps: int | None = None, n_demos: int | None = None,
-               fresh: bool = False, run_root: str | os.PathLike = REPO / "runs" / "transporter",
-               checkpoint_root: str | os.PathLike = REPO / "checkpoints", demo_root: str | os.PathLike = REPO / "demos",
+               fresh: bool = False, run_root: str | os.PathLike = RUN_ROOT,
+               checkpoint_root: str | os.PathLike = CHECKPOINT_ROOT, demo_root: str | os.PathLike = REPO / "demos",
                progress: bool = True, demo_set: str | None = None) -> TrainResult:
     """Train (or resume) fold ``fold``'s TransporterNet on its ``n_demos`` demos (default
     profile.eval.n_demos); SIGINT/SIGTERM stop it with the resume state saved (``completed`` False).
 
     Writes ``<run_root>/<profile>/<fold>/s<seed>/resume.pt`` and, when finished,
     ``<checkpoint_root>/<profile>/transporter-<fold>-s<seed>.pt`` with its sidecar; with ``demo_set``
-    it reads that set's demos under ``demo_root`` and each root is the set's (:func:`fold_paths`)."""
+    it reads that set's demos under ``demo_root`` and each root is the set's (``layout.fold_paths``)."""
     from ssr.records.demos import load_demos  # late: the model code does not need the demo stack
 
     fold = check_task(fold)
     n_demos = profile.eval.n_demos if n_demos is None else int(n_demos)
     torch.set_num_threads(max(1, profile.transporter.threads))
-    demos = load_demos(fold, profile.name, n_demos, root=_set_root(demo_root, demo_set))
+    demos = load_demos(fold, profile.name, n_demos, root=set_root(demo_root, demo_set))
     if len(demos) < n_demos:
         raise TransporterTrainError(f"load_demos({fold!r}, {profile.name!r}, {n_demos}) returned {len(demos)} demos")
     run_dir, ckpt = fold_paths(fold, profile.name, seed, run_root, checkpoint_root, demo_set)

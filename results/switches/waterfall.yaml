@@ -67,5 +67,6 @@ steps:
     switch: no_change_all
     paper: base
 notes:
+  - "A perturbation that should move nothing systematically, the rotation mend (exact_rotation, 8ad6ecb: 12-66 pixels per odd rotation read from the neighbouring pixel at half-pixel ties): SSR-CCD 27/29/49/23 -> 28/17/46/28, 128 -> 119 of 200, 73 discordant pairs (+32 / -41, p = 0.35), row alone 29 -> 17 (+7 / -19). So an SSR-CCD step's discordant count is to be read against about 73, not the same-machine null run's 0, and the row drops under the release and redraw switches (29 -> 14) are of the size this perturbation alone gives: seed 0's row default (29) looks like a lucky draw."
   - "Not steps (ours = the original code's): the SPOT-Q masks, the CCD tie-break (first pair), per-block tower yaws, dropped test-scene starts, the no-change cut-off."
   - "Progress scoring (--topple-scoring) changes progress only, never success: no step here."

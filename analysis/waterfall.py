@@ -15,6 +15,11 @@ has the paper's setting) and measured by two seed-0 sweeps there that differ in 
   pairs; it inverts the exact McNemar test printed beside it).
 - noise floor: the manifest's null run of the step's base (the same sweep run again); its
   discordant pairs are shown beside the step's, or "not measured" while it is missing.
+- perturbation floor: the manifest's perturbation runs of the step's base (a change that should
+  move nothing systematically, e.g. the rotation mend): their discordant pairs and net effect
+  stand beside each step's. A same-machine rerun moves nothing, but any perturbation reshuffles
+  many outcomes, so a step's discordant count is read against these, and its McNemar p is what
+  tells an effect from the reshuffle.
 - a step whose folder is missing (or lacks the method's trials) is "not measured" and draws no
   bar; one the README quotes without a committed run is "quoted, run not committed" (no bar).
 - every step is measured from the cpu default, not chained: interactions, unmeasured steps and
@@ -79,6 +84,8 @@ class Manifest:
     steps: tuple[Step, ...]
     null: dict[str, str] = field(default_factory=dict)  # base folder -> its rerun
     notes: tuple[str, ...] = ()
+    # base folder -> runs of a change that should move nothing systematically
+    perturbations: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
     @property
     def root(self) -> Path:
@@ -101,7 +108,7 @@ def load_manifest(path: Path | str = MANIFEST) -> Manifest:
         doc = yaml.safe_load(path.read_text())
     except (OSError, yaml.YAMLError) as e:
         raise ManifestError(f"{path}: cannot read the waterfall manifest ({e})") from None
-    top = {"profile", "methods", "null_runs", "steps", "notes"}
+    top = {"profile", "methods", "null_runs", "perturbation_runs", "steps", "notes"}
     if not isinstance(doc, dict) or set(doc) - top or "steps" not in doc:
         raise ManifestError(f"{path}: expected a mapping with keys {sorted(top)} (steps required)")
     keys = {f.name for f in fields(Step)}
@@ -128,8 +135,35 @@ def load_manifest(path: Path | str = MANIFEST) -> Manifest:
                              "methods": tuple(raw.get("methods") or ())}))
     null = {_folder(k, f"{path.name} null_runs"): _folder(v, f"{path.name} null_runs")
             for k, v in (doc.get("null_runs") or {}).items()}
+    perturbations = {}
+    for k, v in (doc.get("perturbation_runs") or {}).items():
+        where = f"{path.name} perturbation_runs"
+        if not isinstance(v, list) or not v:
+            raise ManifestError(f"{where}: {k}: expected a list of folders, got {v!r}")
+        perturbations[_folder(k, where)] = tuple(_folder(f, where) for f in v)
     return Manifest(path, str(doc.get("profile", "cpu")), tuple(doc.get("methods") or ()),
-                    tuple(steps), null, tuple(doc.get("notes") or ()))
+                    tuple(steps), null, tuple(doc.get("notes") or ()), perturbations)
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """A perturbation run against its base, for one method: how much a no-op change reshuffles."""
+    name: str
+    pairs: int
+    up: int                         # pairs only the perturbed run won
+    down: int                       # pairs only the base run won
+
+    @property
+    def discordant(self) -> int:
+        return self.up + self.down
+
+    @property
+    def net(self) -> float:
+        """pp: perturbed rate - base rate."""
+        return 100 * (self.up - self.down) / self.pairs
+
+    def text(self) -> str:
+        return f"{self.discordant} of {self.pairs} ({_pp(self.net)} pp)"
 
 
 @dataclass(frozen=True)
@@ -147,6 +181,7 @@ class StepResult:
     null_discordant: int | None = None
     null_pairs: int = 0
     quote: str = ""                 # the README's number when the run is not committed
+    perturbations: tuple[Perturbation, ...] = ()  # the base's perturbation runs with the method
 
 
 @dataclass(frozen=True)
@@ -185,7 +220,21 @@ class _Runs:
         return self._cache[name]
 
 
-def measure(step: Step, method: str, runs: _Runs, null: dict[str, str]) -> StepResult:
+def perturbations(base: str, method: str, runs: _Runs,
+                  named: dict[str, tuple[str, ...]]) -> tuple[Perturbation, ...]:
+    """The committed perturbation runs of ``base`` that hold ``method``'s trials."""
+    got, ref = [], runs(base)
+    for name in named.get(base, ()):
+        run = runs(name)
+        eff = None if ref is None or run is None else switches.paired_effect(ref, run, method)
+        if eff and eff["pairs"]:
+            b01, b10, _ = eff["mcnemar"]
+            got.append(Perturbation(name, eff["pairs"], b01, b10))
+    return tuple(got)
+
+
+def measure(step: Step, method: str, runs: _Runs, null: dict[str, str],
+            perturbed: dict[str, tuple[str, ...]] | None = None) -> StepResult:
     """One step's paired effect on ``method`` (:class:`StepResult`; its ``quote`` set)."""
     if step.base is None:
         return StepResult(step, NO_SWITCH)
@@ -204,7 +253,8 @@ def measure(step: Step, method: str, runs: _Runs, null: dict[str, str]) -> StepR
         if ref["pairs"]:
             floor, floor_pairs = switches.discordant(ref), ref["pairs"]
     return StepResult(step, MEASURED, eff["pairs"], ours_only, paper_only, 100 * bar, 100 * low,
-                      100 * high, p, floor, floor_pairs)
+                      100 * high, p, floor, floor_pairs,
+                      perturbations=perturbations(step.base, method, runs, perturbed or {}))
 
 
 def build(manifest: Manifest, ours: dict[str, tuple[float, int]]) -> list[Waterfall]:
@@ -215,7 +265,8 @@ def build(manifest: Manifest, ours: dict[str, tuple[float, int]]) -> list[Waterf
         ref = paper.table4_values(m)["success_rate"]
         if m not in ours or ref is None:
             continue
-        steps = tuple(measure(s, m, runs, manifest.null) for s in manifest.steps
+        steps = tuple(measure(s, m, runs, manifest.null, manifest.perturbations)
+                      for s in manifest.steps
                       if not s.methods or m in s.methods)
         out.append(Waterfall(m, 100 * ref, 100 * ours[m][0], ours[m][1], steps))
     return out
@@ -244,12 +295,13 @@ def _step_row(r: StepResult) -> str:
     what = f"{s.why} ({s.note})" if s.note else s.why
     if r.status != MEASURED:
         status = f"{r.status} (README: {r.quote})" if r.quote else r.status
-        return f"| {s.name} | {what} | {status} | - | - | - | - | - | {runs} |"
+        return f"| {s.name} | {what} | {status} | - | - | - | - | - | - | {runs} |"
     floor = (f"{r.null_discordant} of {r.null_pairs}" if r.null_discordant is not None
              else "not measured")
+    shaken = "; ".join(x.text() for x in r.perturbations) or "not measured"
     return (f"| {s.name} | {what} | measured | {_pp(r.bar)} | [{_pp(r.low)}, {_pp(r.high)}] | "
             f"{r.ours_only + r.paper_only} of {r.pairs} (+{r.ours_only} / -{r.paper_only}) | {floor} | "
-            f"{r.p:.3g} | {runs} |")
+            f"{shaken} | {r.p:.3g} | {runs} |")
 
 
 def _floor_line(w: Waterfall, manifest: Manifest) -> str:
@@ -266,12 +318,20 @@ def _floor_line(w: Waterfall, manifest: Manifest) -> str:
         else:
             parts.append(f"{base} run again ({rerun}): {got.null_discordant} discordant pairs of "
                          f"{got.null_pairs}")
-    return "Noise floor: " + ("; ".join(parts) or "no step has runs") + "."
+    line = "Noise floor: " + ("; ".join(parts) or "no step has runs") + "."
+    shaken = {x.name: x for r in w.steps for x in r.perturbations}
+    if shaken:
+        line += " Perturbation floor: " + "; ".join(
+            f"{x.name}: {x.discordant} discordant pairs of {x.pairs} (+{x.up} / -{x.down}, net "
+            f"{_pp(x.net)} pp)" for x in shaken.values()) + "."
+    return line
 
 
 def markdown(falls: Sequence[Waterfall], manifest: Manifest) -> str:
     """waterfall.md: the conventions, then one table per method listing every step."""
     null = ", ".join(f"{v} (rerun of {k})" for k, v in manifest.null.items()) or "none named"
+    shaken = ", ".join(f"{', '.join(v)} (of {k})" for k, v in manifest.perturbations.items()) \
+        or "none named"
     lines = [
         "# The waterfall: from the paper's success to ours",
         "",
@@ -295,6 +355,11 @@ def markdown(falls: Sequence[Waterfall], manifest: Manifest) -> str:
         f"- Noise floor: the null run (the base sweep run again, nothing switched): {null}. Its "
         "discordant pairs against the base stand beside each step's; \"not measured\" while "
         "its index is not committed.",
+        f"- Perturbation floor: runs of a change that should move nothing systematically: "
+        f"{shaken}. Their discordant pairs (and net effect) against the base stand beside each "
+        "step's: a same-machine rerun moves no outcome, but any change at all reshuffles many, "
+        "so a step's discordant count is read against the perturbation's, and only its "
+        "imbalance (the McNemar p) tells an effect from the reshuffle.",
         "",
     ]
     for w in falls:
@@ -302,14 +367,14 @@ def markdown(falls: Sequence[Waterfall], manifest: Manifest) -> str:
         lines += [f"## {_label(w.method)} ({w.method}): paper {w.paper:.1f}% -> ours {w.ours:.1f}% "
                   f"({w.seeds} policy seed{'s' if w.seeds != 1 else ''}; {state})", "",
                   "| step | what differs (ours; paper / original) | status | bar (pp) | 95% interval (pp) "
-                  "| discordant pairs (+ ours only / - paper's only) | null run: discordant | McNemar p "
-                  "| runs: base -> switch |",
-                  "|---|---|---|---|---|---|---|---|---|",
-                  f"| paper | Table 4 | start | {w.paper:.1f}% | | | | | |"]
+                  "| discordant pairs (+ ours only / - paper's only) | null run: discordant "
+                  "| perturbation: discordant (net) | McNemar p | runs: base -> switch |",
+                  "|---|---|---|---|---|---|---|---|---|---|",
+                  f"| paper | Table 4 | start | {w.paper:.1f}% | | | | | | |"]
         lines += [_step_row(r) for r in w.steps]
         lines += [f"| unexplained | everything not measured above, and the steps' interactions | "
-                  f"remainder | {_pp(w.remainder)} | | | | | |",
-                  f"| ours | Table 4 of these tables | end | {w.ours:.1f}% | | | | | |", "",
+                  f"remainder | {_pp(w.remainder)} | | | | | | |",
+                  f"| ours | Table 4 of these tables | end | {w.ours:.1f}% | | | | | | |", "",
                   f"Measured steps sum to {_pp(w.explained)} pp of the {_pp(w.ours - w.paper)} pp "
                   f"between the paper and ours; {_pp(w.remainder)} pp is unexplained. "
                   + _floor_line(w, manifest), ""]
@@ -359,10 +424,12 @@ def _panel(ax, w: Waterfall) -> None:
         ax.barh(y, r.bar, left=level, color=UP if r.bar >= 0 else DOWN)
         ax.errorbar(end, y, xerr=[[max(0.0, r.bar - r.low)], [max(0.0, r.high - r.bar)]],
                     fmt="none", ecolor="black", capsize=3, lw=1)
-        floor = f", null run {r.null_discordant}" if r.null_discordant is not None else ""
+        floor = [f"null run {r.null_discordant}"] if r.null_discordant is not None else []
+        floor += [f"perturbed {x.discordant}" for x in r.perturbations]
+        floor_text = f" ({', '.join(floor)})" if floor else ""
         ax.text(max(level, level + r.high) + 0.8, y,
-                f"{_pp(r.bar)} pp [{_pp(r.low)}, {_pp(r.high)}] ({r.ours_only + r.paper_only} "
-                f"discordant{floor})", va="center", fontsize=7)
+                f"{_pp(r.bar)} pp [{_pp(r.low)}, {_pp(r.high)}]\n"
+                f"{r.ours_only + r.paper_only} discordant{floor_text}", va="center", fontsize=7)
         level, last = end, y
     y = len(w.steps) + 1
     labels += ["unexplained", "ours"]

@@ -112,6 +112,29 @@ def test_markdown_lists_every_step_and_the_noise_floor(tmp_path) -> None:
     assert "| 1 of 20 |" in md and "Noise floor: default run again (rerun): 1 discordant pairs of 20." in md
 
 
+def test_perturbation_runs_stand_beside_each_step(tmp_path) -> None:
+    path = _runs(tmp_path)
+    path.write_text(MANIFEST.replace("steps:\n", "perturbation_runs:\n  default: [shaken]\nsteps:\n", 1))
+    man = W.load_manifest(path)
+    assert man.perturbations == {"default": ("shaken",)}
+    md = W.markdown(W.build(man, {"ssr_ccd": (0.60, 3)}), man)
+    assert "| not measured | not measured | 0.625 |" in md  # no perturbation run committed yet
+    # default won trials 0-9; shaken wins 3-12: 3 up (10, 11, 12), 3 down (0, 1, 2), net 0.
+    _index(tmp_path / "shaken", [3 <= t < 13 for t in range(20)])
+    (ccd,) = W.build(man, {"ssr_ccd": (0.60, 3)})
+    (x,) = {r.step.name: r for r in ccd.steps}["old protocol rule"].perturbations
+    assert (x.name, x.pairs, x.up, x.down, x.discordant, x.net) == ("shaken", 20, 3, 3, 6, 0.0)
+    md = W.markdown([ccd], man)
+    assert "| not measured | 6 of 20 (+0.0 pp) | 0.625 |" in md
+    assert "Perturbation floor: shaken: 6 discordant pairs of 20 (+3 / -3, net +0.0 pp)." in md
+    # One up more than down: +1 of 20 = +5 pp.
+    (tmp_path / "shaken" / "index.jsonl").unlink()
+    _index(tmp_path / "shaken", [3 <= t < 14 for t in range(20)])
+    (ccd,) = W.build(man, {"ssr_ccd": (0.60, 3)})
+    assert ccd.steps[0].perturbations[0].net == pytest.approx(5.0)
+    assert ccd.steps[-1].perturbations == ()  # a step without runs has none
+
+
 def test_written_by_tables_out_and_drawn_only_when_measured(tmp_path, capsys) -> None:
     path = _runs(tmp_path / "switches")
     ours = tmp_path / "ours"
@@ -141,6 +164,8 @@ def test_written_by_tables_out_and_drawn_only_when_measured(tmp_path, capsys) ->
     ("  - name: x\n    paper: base\n    swich: a\n", "unknown key"),
     ("  - name: x\n    paper: base\n    base: ../up\n    switch: a\n", "folder name"),
     ("  - name: x\n    paper: base\n    base: a\n", "both base and switch"),
+    ("  - name: x\n    paper: base\nperturbation_runs:\n  a: b\n", "list of folders"),
+    ("  - name: x\n    paper: base\nperturbation_runs:\n  a: [../b]\n", "folder name"),
 ])
 def test_bad_manifests_say_what_is_wrong(tmp_path, bad: str, why: str) -> None:
     path = tmp_path / "waterfall.yaml"

@@ -16,6 +16,8 @@ profile: cpu
 methods: [ssr_ccd, ssr_l2cd, transporter]
 null_runs:       # base folder -> the same sweep run again (the noise floor)
   default_seed0: null_seed0
+perturbation_runs:  # base folder -> runs of a change that should move nothing systematically
+  default_seed0: [exact_rotation]   # the rotation mend (8ad6ecb): half-pixel ties read one pixel over
 steps:
   - name: action grid
     why: "64 px (7 mm) x 8 rotations here; 224 px (2 mm) x 16 in the paper"

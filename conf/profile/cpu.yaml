@@ -17,7 +17,7 @@ spotq:
   reload_on_decline: true   # the original's reload rule (ssr/methods/spotq/reload.py)
   threads: 1            # train two to four tasks in parallel rather than one with 2 threads
   explore_decay: 0.9996 # the original's rate: epsilon reaches its 0.01 floor near 9.8k actions
-  optimizer: adam       # paper: SGD 1e-4, momentum 0.9, over 40k actions; with 8x fewer actions we use
+  optimizer: adam       # paper: SGD 1e-4, momentum 0.9, over 40k actions; with 2x fewer actions we use
                         # Adam at the same lr (an SGD-vs-Adam comparison at this budget is not yet measured)
   lr: 1.0e-4
 eval:

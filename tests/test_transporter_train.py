@@ -126,10 +126,12 @@ def test_periodic_resume_state_is_written(tmp_path):
 
 def test_checkpoint_sidecar_and_policy_round_trip(tmp_path):
     demos, prof = [synthetic_demo(seed=5), synthetic_demo(seed=7)], small_profile()
+    demos[0].sha256, demos[1].sha256 = "a" * 64, "b" * 64   # as ssr.records.demos.load_demos sets it
     res = train(demos, prof, steps=3, run_dir=tmp_path / "run", checkpoint_path=tmp_path / "transporter-stack.pt",
                 progress=False)
     payload, side = load_checkpoint(tmp_path / "transporter-stack.pt")
     assert side["train_steps"] == 3 and side["actions"] == 0 and side["annotated_actions"] == 12
+    assert side["demo_sha256"] == ["a" * 64, "b" * 64] and "demo_set" not in side  # default demos named too
     assert side["n_demos"] == 2 and side["demo_seeds"] == [5, 7] and len(side["loss_tail"]) == 3
     assert side["config"]["model"] == res.model.config and side["wall_time_s"] > 0
     pol = build_transporter("stack", prof, checkpoint=tmp_path / "transporter-stack.pt")

@@ -155,7 +155,9 @@ def _sidecar(profile: Profile, demos, sig: dict, step: int, wall: float, losses:
                     augment=sig["augment"], world=dict(heightmap_px=w.heightmap_px, n_rotations=w.n_rotations)),
         loss_tail=tot[-50:], loss_curve=_loss_curve(losses),
         final_loss=round(float(np.mean(tot[-50:])), 4) if tot else None,
-        **({k: sig[k] for k in ("demo_set", "demo_sha256")} if "demo_set" in sig else {}))
+        # which demo files, so a run on another demo folder (demo_dir=) names its demos too
+        demo_sha256=[getattr(d, "sha256", None) for d in demos],
+        **({"demo_set": sig["demo_set"]} if "demo_set" in sig else {}))
 
 
 class TransporterRun(TrainingRun):

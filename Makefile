@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test test-fast lint sweep comparison demos pretrain bench tables clean-venv
+.PHONY: venv test test-fast lint sweep comparison replication demos pretrain bench tables clean-venv
 
 venv: $(STAMP)
 
@@ -45,6 +45,14 @@ comparison: venv
 	$(BIN)/python -m ssr.sweep method=ssr_ccd,ssr_l2cd,ssr_ccd_ft,spot_q,transporter fold=all policy_seed=$(SEEDS) $(JOBS)
 	$(BIN)/python -m ssr.sweep method=oracle fold=all $(JOBS)
 	$(BIN)/python -m ssr.sweep method=ssr_ccd fold=all env=shifted trials=25 policy_seed=$(SEEDS) $(JOBS)
+	$(BIN)/python analysis/tables.py runs/cpu --out results/cpu
+	cp runs/cpu/index.jsonl results/cpu/index.jsonl
+
+# The replication scene set (issue 21): trials 50-99 of every learned method and seed, and the
+# oracle, into the same runs/cpu; the tables then show each set and both pooled.
+replication: venv
+	$(BIN)/python -m ssr.sweep method=ssr_ccd,ssr_l2cd,ssr_ccd_ft,spot_q,transporter fold=all policy_seed=$(SEEDS) first_trial=50 trials=50 $(JOBS)
+	$(BIN)/python -m ssr.sweep method=oracle fold=all first_trial=50 trials=50 $(JOBS)
 	$(BIN)/python analysis/tables.py runs/cpu --out results/cpu
 	cp runs/cpu/index.jsonl results/cpu/index.jsonl
 

@@ -29,18 +29,22 @@ from ssr.core.config import TASKS
 PAIR_KEY = ["profile", "fold", "env", "policy_seed", "trial"]
 
 
-def paired_effect(base: pd.DataFrame, switched: pd.DataFrame, method: str) -> dict:
+def paired_effect(base: pd.DataFrame, switched: pd.DataFrame, method: str,
+                  key: list[str] = PAIR_KEY) -> dict:
     """{task: (n, base successes, switched successes)} and the pooled McNemar (b01, b10, p).
 
-    b01: pairs where only the switched run succeeded; b10: only the base run.
+    b01: pairs where only the switched run succeeded; b10: only the base run. ``key``: the
+    columns that pair two trials (the grid study leaves out ``profile``); "pairs" holds the
+    merged frame's length and "merged" the frame itself (columns ``<col>_a`` / ``<col>_b``).
     """
     a = base[base["method"] == method]
     b = switched[switched["method"] == method]
-    m = a.merge(b, on=PAIR_KEY, suffixes=("_a", "_b"))
+    m = a.merge(b, on=key, suffixes=("_a", "_b"))
     per = {t: (int((m["fold"] == t).sum()), int(m.loc[m["fold"] == t, "success_a"].sum()),
                int(m.loc[m["fold"] == t, "success_b"].sum())) for t in TASKS if (m["fold"] == t).any()}
     return {"tasks": per, "mcnemar": metrics.mcnemar_exact(m["success_a"].to_numpy(bool),
-                                                           m["success_b"].to_numpy(bool)), "pairs": len(m)}
+                                                           m["success_b"].to_numpy(bool)), "pairs": len(m),
+            "merged": m}
 
 
 def discordant(effect: dict) -> int:

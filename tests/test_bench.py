@@ -19,3 +19,8 @@ def test_bench_cli_rejects_unknown_option(capsys):
     assert bench_main(["spotq", "repeat=3"]) == 2
     assert "unknown option(s) ['repeat']" in capsys.readouterr().err
     assert bench_main(["nope"]) == 2
+
+
+def test_bench_cli_spotq_threads_must_be_positive(capsys):
+    assert bench_main(["spotq", "threads=0"]) == 2
+    assert "threads=0: must be >= 1" in capsys.readouterr().err

@@ -1,7 +1,7 @@
 """Benchmarks that print numbers. The last line of output is one JSON object.
 
     python -m ssr.bench world [trials=N] [seed=S] [profile=cpu]   # physics, rendering, oracle
-    python -m ssr.bench spotq [profile=cpu] [repeats=5]           # Q-network cost and training speed (median)
+    python -m ssr.bench spotq [profile=cpu] [repeats=5] [threads=2]   # Q-network cost and training speed (median)
     python -m ssr.bench ssr [profile=cpu] [repeats=R] [px=96] [rotations=16] [exact=1]   # an SSR decision
     python -m ssr.bench topple [profile=cpu] [towers=N]           # off-centre grasps on unstack towers
     python -m ssr.bench sweep [trials=3] [n_jobs=2] [rounds=1]   # one worker vs joblib, side by side (ssr.bench.sweep)
@@ -29,7 +29,7 @@ from ssr.core.keyvalue import UsageError, at_least, key_values
 # ssr.core.keyvalue; ssr.bench.ab passes each benchmark only its own.
 DEFAULTS = {
     "world": {"profile": "cpu", "trials": 50, "seed": 0},
-    "spotq": {"profile": "cpu", "repeats": 5},
+    "spotq": {"profile": "cpu", "repeats": 5, "threads": None},   # threads: default the profile's
     "ssr": {"profile": "cpu", "repeats": 5, "px": None, "rotations": None, "exact": False},  # px, rotations: a grid
     "topple": {"profile": "cpu", "towers": 5},
     "sweep": {"trials": 3, "n_jobs": 2, "rounds": 1, "methods": "ssr_ccd,ssr_l2cd,spot_q,transporter"},
@@ -198,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
         extra, a = key_values(argv[1:], ARGS[what])
         if extra:
             raise UsageError(f"{what} takes key=value options only, not {' '.join(extra)!r}")
-        for key in ("trials", "repeats", "towers", "n_jobs", "rounds", "px", "rotations"):
+        for key in ("trials", "repeats", "towers", "n_jobs", "rounds", "px", "rotations", "threads"):
             at_least(key, getattr(a, key, None), 1)
         if getattr(a, "profile", None) is not None:
             try:
@@ -223,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         from ssr.bench.spotq import bench_spotq
 
-        result = bench_spotq(a.profile, repeats=a.repeats)
+        result = bench_spotq(a.profile, threads=a.threads, repeats=a.repeats)
     print(json.dumps(result))
     return 0
 

@@ -98,8 +98,9 @@ def _demo_shas(c: TransporterTrainCfg, n: int) -> list[str] | None:
 
 def _finished(ckpt: Path, c: TransporterTrainCfg, steps: int) -> dict | None:
     """The sidecar of a checkpoint already trained as asked (steps, seed, profile, transporter
-    config), else None. The default demos enter only through their seeds (as in the resume
-    signature); a set's also through their sha256s (a set remade under its name is trained again)."""
+    config, demo set), else None. Where the sidecar names its demos' sha256s and the demos are
+    here, they must match too: a checkpoint trained on another ``demo_dir=``, or on a set remade
+    under its name, is trained again (as a resume state from other demos is refused)."""
     import dataclasses
 
     from ssr.core.checkpoints import CheckpointError, read_sidecar
@@ -113,10 +114,14 @@ def _finished(ckpt: Path, c: TransporterTrainCfg, steps: int) -> dict | None:
     same = (meta.get("train_steps"), meta.get("seed"), meta.get("profile"), meta.get("config", {}).get("transporter"))
     if same != (steps, c.seed, c.profile.name, dataclasses.asdict(c.profile.transporter)):
         return None
-    if c.demo_set is not None:
-        n = c.profile.eval.n_demos if c.n_demos is None else c.n_demos
-        if (meta.get("demo_set"), meta.get("demo_sha256")) != (c.demo_set, _demo_shas(c, n)):
-            return None
+    if meta.get("demo_set") != c.demo_set:
+        return None
+    n = c.profile.eval.n_demos if c.n_demos is None else c.n_demos
+    shas = _demo_shas(c, n)
+    if c.demo_set is not None and shas is None:   # a set's checkpoint is only as good as its demos
+        return None
+    if shas is not None and "demo_sha256" in meta and meta["demo_sha256"] != shas:
+        return None
     return meta
 
 

@@ -199,6 +199,16 @@ def test_transporter_trains_on_a_set_beside_the_shipped_checkpoint(sets, tmp_pat
     shutil.copy(demo_path(TASK, "smoke", 0, root), demo_path(TASK, "smoke", 1, root))
     c.demo_dir = str(remade)
     assert _finished(ckpt, c, 2) is None
+    # the default demos, trained from one demo_dir=: finished there, trained again from another
+    res = train_fold(TASK, prof, steps=2, run_root=tmp_path / "r", checkpoint_root=tmp_path / "c",
+                     demo_root=sets.default, progress=False)
+    plain = [f"run_dir={tmp_path / 'r'}", f"checkpoint_dir={tmp_path / 'c'}"]
+    c = resolve(compose("train_transporter", f"fold={TASK}", "profile=smoke", *plain, f"demo_dir={sets.default}"))
+    assert _finished(res.checkpoint_path, c, 2)["sha256"] == res.sidecar["sha256"]
+    c = resolve(compose("train_transporter", f"fold={TASK}", "profile=smoke", *plain, f"demo_dir={sets.noisy}"))
+    assert _finished(res.checkpoint_path, c, 2) is None   # the noisy set's files, at the default layout
+    c.demo_dir = str(tmp_path / "nowhere")   # demos not here: the sidecar cannot be checked, so it is trusted
+    assert _finished(res.checkpoint_path, c, 2)["sha256"] == res.sidecar["sha256"]
     with pytest.raises(BadInput, match="a set name is one plain folder name"):
         resolve(compose("train_transporter", f"fold={TASK}", "profile=smoke", "demo_set=.hidden", *dirs))
 

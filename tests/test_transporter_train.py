@@ -117,6 +117,27 @@ def test_resume_refuses_a_different_setup(tmp_path):
     assert res.steps == 1
 
 
+def test_resume_refuses_other_demos_at_the_same_seeds(tmp_path):
+    """Another demo_dir= holds other demos at the same seeds: its sha256s tell them apart."""
+    from ssr.methods.transporter.train import signature_diff
+
+    demo, prof = synthetic_demo(), small_profile()
+    demo.sha256 = "a" * 64
+    train([demo], prof, steps=2, run_dir=tmp_path, checkpoint_path=None, progress=False)
+    other = synthetic_demo()
+    other.sha256 = "b" * 64
+    with pytest.raises(TransporterTrainError, match="made with different demo_sha256; pass fresh=true"):
+        train([other], prof, steps=3, run_dir=tmp_path, checkpoint_path=None, progress=False)
+    assert train([demo], prof, steps=3, run_dir=tmp_path, checkpoint_path=None, progress=False).steps == 3
+    # a state saved before the default demos' sha256s were in the signature: compared on the rest
+    ours = {"seed": 0, "demo_seeds": [5], "demo_sha256": ["a" * 64]}
+    assert signature_diff(ours, {"seed": 0, "demo_seeds": [5]}) == []
+    assert signature_diff(ours, {"seed": 1, "demo_seeds": [5]}) == ["seed"]
+    assert signature_diff(ours, {"seed": 0, "demo_seeds": [5], "demo_sha256": ["b" * 64]}) == ["demo_sha256"]
+    assert signature_diff({**ours, "demo_set": "x"}, {"seed": 0, "demo_seeds": [5], "demo_set": "x"}) == \
+        ["demo_sha256"]   # a set's state always carried its sha256s
+
+
 def test_periodic_resume_state_is_written(tmp_path):
     train([synthetic_demo()], small_profile(every_s=0.0), steps=2, run_dir=tmp_path, checkpoint_path=None,
           progress=False)

@@ -114,13 +114,23 @@ class TrainResult:
 def _signature(model, profile: Profile, demos, augment: bool, seed: int, lr: float,
                demo_set: str | None = None) -> dict:
     """What a resume state must agree on (train_steps may grow; threads and save cadence may change).
-    A demo set's run also agrees on the set and its demos' sha256s (a set remade under the same
-    name has other demos at the same seeds)."""
+    The demos enter by seed and by sha256 (another ``demo_dir=``, or a set remade under the same
+    name, has other demos at the same seeds); a demo set's run also by the set's name."""
     sig = dict(model=model.config, lr=lr, aug_rot_sigma_deg=profile.transporter.aug_rot_sigma_deg, augment=augment,
-               seed=seed, tasks=sorted({d.task for d in demos}), demo_seeds=[int(d.seed) for d in demos])
+               seed=seed, tasks=sorted({d.task for d in demos}), demo_seeds=[int(d.seed) for d in demos],
+               demo_sha256=[getattr(d, "sha256", None) for d in demos])
     if demo_set is not None:
-        sig.update(demo_set=demo_set, demo_sha256=[getattr(d, "sha256", None) for d in demos])
+        sig.update(demo_set=demo_set)
     return sig
+
+
+def signature_diff(ours: dict, saved: dict) -> list[str]:
+    """The signature keys on which a resume state disagrees with this run. A state saved before
+    the default demos' sha256s entered the signature is compared on the rest."""
+    keys = set(ours) | set(saved)
+    if "demo_sha256" not in saved and "demo_set" not in saved:
+        keys.discard("demo_sha256")
+    return sorted(k for k in keys if ours.get(k) != saved.get(k))
 
 
 def _loss_curve(losses: list, n: int = 20) -> list[float]:
@@ -185,7 +195,7 @@ class TransporterRun(TrainingRun):
     def restore(self) -> None:
         """Continue from resume.pt; TransporterTrainError when it was made for another run."""
         st = load_state(self.resume_path)
-        diff = sorted(k for k in set(self.sig) | set(st["signature"]) if self.sig.get(k) != st["signature"].get(k))
+        diff = signature_diff(self.sig, st["signature"])
         if diff:
             raise TransporterTrainError(f"{self.resume_path} was made with different {', '.join(diff)}; "
                                         "pass fresh=true to start over (or delete that directory)")

@@ -19,9 +19,9 @@ from pathlib import Path
 from typing import Sequence
 
 from ssr.core import files as atomic
+from ssr.records import INDEX, read_index
 
 CELL = ("method", "profile", "env", "fold", "policy_seed")
-INDEX = "index.jsonl"
 
 
 class CommitError(ValueError):
@@ -33,18 +33,10 @@ def _key(row: dict) -> tuple:
 
 
 def _rows(path: Path) -> list[dict]:
-    rows = []
-    for n, line in enumerate(path.read_text().splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError as e:
-            raise CommitError(f"{path}:{n}: not a JSON line ({e.msg}); is the index truncated?") from None
-        missing = [k for k in CELL + ("trial",) if k not in row]
-        if missing:
-            raise CommitError(f"{path}:{n}: a trial row without {missing}")
-        rows.append(row)
+    """Every row of an index; CommitError at its first bad line (a commit copies nothing then)."""
+    rows, bad = read_index(path, require=CELL + ("trial",))
+    if bad:
+        raise CommitError(f"{bad[0]}; is the index truncated?")
     return rows
 
 

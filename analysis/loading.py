@@ -45,7 +45,6 @@ This module sits above ``analysis.metrics`` (pure functions, imported here) and 
 """
 from __future__ import annotations
 
-import json
 import math
 import sys
 import warnings
@@ -56,7 +55,7 @@ import numpy as np
 import pandas as pd
 
 from analysis.metrics import MAX_PROGRESS, PROGRESS_SCORING, detect_reversal, parse_progress_seq, scored_max_progress
-from ssr.records import ROW_FIELDS, RunLayout
+from ssr.records import INDEX, ROW_FIELDS, RunLayout, read_index
 
 DEFAULT_SCORING = "original"    # analysis.metrics.PROGRESS_SCORING; tables.py --topple-scoring
 RAW_MAX, SCORING_COL = "max_progress_raw", "topple_scoring"
@@ -327,23 +326,6 @@ def seed_of_path(rel: Path | str) -> int:
     return RunLayout.seed_of(rel) or 0
 
 
-def _read_index(path: Path) -> tuple[list[dict], int]:
-    rows, bad = [], 0
-    for line in path.read_text(encoding="utf-8").splitlines():
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            bad += 1
-            continue
-        if isinstance(row, dict):
-            rows.append(row)
-        else:
-            bad += 1
-    return rows, bad
-
-
 def _index_keys(root: Path, rows: list[dict]
                 ) -> tuple[set[str], dict[int, set[tuple[str, str, int]]]]:
     """Paths (relative to root) of rows that have one; trial -> {(method, fold, policy_seed)}
@@ -374,7 +356,7 @@ def index_is_fresh(root: Path, rows: list[dict], trial_files: Sequence[Path]) ->
     method and fold each naming a directory on the file's relative path, and the seed from an
     ``s<k>`` directory (0 without one).
     """
-    mtime = (root / "index.jsonl").stat().st_mtime
+    mtime = (root / INDEX).stat().st_mtime
     paths, by_trial = _index_keys(root, rows)
     if trial_files and len(paths) < sum(r.get("path") is not None for r in rows):
         return False  # two rows for one record (e.g. a redone trial appended again)
@@ -414,10 +396,11 @@ def load_runs_dir(root: Path | str) -> list[dict]:
     files = trial_files(root)
     tmps = sorted(p for p in root.rglob("*.mcap.tmp")
                   if not any(part.startswith(".") for part in p.relative_to(root).parts[:-1]))
-    index = root / "index.jsonl"
+    index = root / INDEX
     rows, bad_lines, corrupt = [], 0, []
     if index.is_file():
-        rows, bad_lines = _read_index(index)
+        rows, bad = read_index(index)
+        bad_lines = len(bad)
     inside = [_inside(root, r.get("path")) for r in rows]
     escaping = [r for r, ok in zip(rows, inside) if not ok]
     rows = [r for r, ok in zip(rows, inside) if ok]

@@ -24,7 +24,6 @@ per pair); for other methods a differing action is reported without scores.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections import Counter
 from dataclasses import dataclass
@@ -32,7 +31,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from ssr.records import read_trial  # noqa: E402
+from ssr.records import INDEX, read_index, read_trial  # noqa: E402
 
 KEY = ("method", "fold", "policy_seed", "trial")
 
@@ -50,15 +49,13 @@ class Comparison:
 
 def index_rows(run: Path) -> dict[tuple, dict]:
     """{(method, fold, policy_seed, trial): row} of a run's ``index.jsonl``."""
-    path = run / "index.jsonl"
+    path = run / INDEX
     if not path.is_file():
-        raise SystemExit(f"error: {path} not found: give a sweep folder (it holds index.jsonl)")
-    rows = {}
-    for line in path.read_text().splitlines():
-        if line.strip():
-            row = json.loads(line)
-            rows[tuple(row.get(k) for k in KEY)] = row
-    return rows
+        raise SystemExit(f"error: {path} not found: give a sweep folder (it holds {INDEX})")
+    rows, bad = read_index(path)
+    if bad:
+        raise SystemExit(f"error: {bad[0]}; rebuild the index with `python -m ssr.sweep ...` on that out=")
+    return {tuple(row.get(k) for k in KEY): row for row in rows}
 
 
 def _same_action(a: dict, b: dict) -> bool:

@@ -74,3 +74,17 @@ def test_seed_of_is_the_innermost_seed_folder():
 def test_trial_of_reads_the_file_name_only():
     assert RunLayout.trial_of("m/f/s0/trial_007.mcap") == 7 and RunLayout.trial_of("trial_12.mcap") == 12
     assert RunLayout.trial_of("m/f/s0/trial_007.recovered.mcap") is None and RunLayout.trial_of("m/trial_") is None
+
+
+def test_read_index_keeps_rows_and_names_each_bad_line(tmp_path):
+    from ssr.records import read_index
+
+    path = tmp_path / "index.jsonl"
+    path.write_text('{"path": "a", "trial": 0}\n\n[1, 2]\n{"trial": 1}\n{"path": "b", "trial": 2}\n{"path": "c", "tr')
+    rows, bad = read_index(path, require=("path",))
+    assert [r["path"] for r in rows] == ["a", "b"]
+    assert bad == [f"{path}:3: a JSON list, not a trial row", f"{path}:4: a trial row without ['path']",
+                   f"{path}:6: not a JSON line (Unterminated string starting at)"]
+    assert len(read_index(path)[0]) == 3   # nothing required: any JSON object is a row
+    with pytest.raises(FileNotFoundError):
+        read_index(tmp_path / "none.jsonl")

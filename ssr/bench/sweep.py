@@ -11,7 +11,6 @@ last line is one JSON object with ``speedup`` = median one-worker wall / median 
 """
 from __future__ import annotations
 
-import json
 import os
 import statistics
 import subprocess
@@ -19,6 +18,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from ssr.records import INDEX, read_index
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -33,7 +34,9 @@ def _run(methods: str, trials: int, n_jobs: int, out: Path) -> dict:
     if proc.returncode != 0:
         tail = "\n".join(proc.stderr.strip().splitlines()[-8:])
         raise RuntimeError(f"the sweep with n_jobs={n_jobs} failed (exit {proc.returncode}):\n{tail}")
-    rows = [json.loads(line) for line in (out / "index.jsonl").read_text().splitlines() if line.strip()]
+    rows, bad = read_index(out / INDEX)
+    if bad:
+        raise RuntimeError(f"the sweep with n_jobs={n_jobs} left a bad index: {bad[0]}")
     trial_s = sum(float(r["wall_s"]) for r in rows)
     jobs = len({(r["method"], r["fold"]) for r in rows})
     return {"n_jobs": n_jobs, "wall_s": round(wall, 2), "trials": len(rows), "jobs": jobs,

@@ -29,9 +29,8 @@ from pathlib import Path
 from typing import Iterable, Mapping
 
 from ssr.harness.claims import folder_lock
-from ssr.records import RecordError, RunLayout, read_trial_summary, to_jsonable, validate_trial
+from ssr.records import INDEX, RecordError, RunLayout, read_index, read_trial_summary, to_jsonable, validate_trial
 
-INDEX = "index.jsonl"
 DAMAGED = ".damaged"
 record_files = RunLayout.find   # every record in OUT (sorted), per RunLayout.is_record
 
@@ -96,23 +95,11 @@ def _line(row: Mapping) -> str:
 def _read_index(out: Path) -> tuple[list[dict], int]:
     """(rows, unreadable line count); no index -> ([], 0)."""
     try:
-        text = (out / INDEX).read_text(encoding="utf-8")
+        rows, bad = read_index(out / INDEX, require=("path",))
     except FileNotFoundError:
         return [], 0
-    rows, bad = [], 0
-    for line in text.splitlines():
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except ValueError:
-            bad += 1
-            continue
-        if isinstance(row, dict) and isinstance(row.get("path"), str):
-            rows.append(row)
-        else:
-            bad += 1
-    return rows, bad
+    kept = [r for r in rows if isinstance(r["path"], str)]
+    return kept, len(bad) + len(rows) - len(kept)
 
 
 def refuse_symlink(path: Path) -> None:

@@ -49,7 +49,7 @@ The summary is a :class:`TrialRow`; a sweep keeps its records where :class:`RunL
 Modules, each re-exported here:
 
 =================  ==============================================================================
-``schema``         format constants, RecordError, to_jsonable, the JSON schemas, TrialRow, RunLayout
+``schema``         constants, RecordError, to_jsonable, JSON schemas, TrialRow, RunLayout, read_index
 ``metadata``       the metadata records' encoding and ``provenance()``
 ``annotations``    the Foxglove messages: images, pair and point annotations, scene, log lines
 ``writer``         TrialWriter and its OBSERVERS
@@ -67,6 +67,7 @@ from ssr.records.integrity import check_data_crc, recovered_path, validate_trial
 from ssr.records.metadata import PACKAGES, provenance
 from ssr.records.reader import TrialRecord, read_trial, read_trial_metadata, read_trial_summary, recover_trial
 from ssr.records.schema import (
+    INDEX,
     JSON_SCHEMAS,
     MAGIC,
     NOMINAL_ENV,
@@ -77,11 +78,13 @@ from ssr.records.schema import (
     RecordError,
     RunLayout,
     TrialRow,
+    read_index,
     to_jsonable,
 )
 from ssr.records.writer import OBSERVERS, TrialWriter
 
-__all__ = ["JSON_SCHEMAS", "MAGIC", "NOMINAL_ENV", "OBSERVERS", "PACKAGES", "PROFILE", "ROW_FIELDS", "STEP_IN_SEQUENCE",
-           "STEP_NS", "Log", "RecordError", "RunLayout", "TrialRecord", "TrialRow", "TrialWriter", "check_data_crc",
-           "main", "pair_label", "provenance", "read_trial", "read_trial_metadata", "read_trial_summary",
-           "recover_trial", "recovered_path", "step_text", "to_jsonable", "validate_trial", "write_recovered"]
+__all__ = ["INDEX", "JSON_SCHEMAS", "MAGIC", "NOMINAL_ENV", "OBSERVERS", "PACKAGES", "PROFILE", "ROW_FIELDS",
+           "STEP_IN_SEQUENCE", "STEP_NS", "Log", "RecordError", "RunLayout", "TrialRecord", "TrialRow", "TrialWriter",
+           "check_data_crc", "main", "pair_label", "provenance", "read_index", "read_trial", "read_trial_metadata",
+           "read_trial_summary", "recover_trial", "recovered_path", "step_text", "to_jsonable", "validate_trial",
+           "write_recovered"]

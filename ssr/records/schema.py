@@ -256,3 +256,31 @@ class RunLayout:
             if m:
                 return int(m.group(1))
         return None
+
+
+INDEX = "index.jsonl"   # OUT/index.jsonl: a sweep's summary rows, one JSON object a line (a cache of the records)
+
+
+def read_index(path: str | os.PathLike, require: tuple[str, ...] = ()) -> tuple[list[dict], list[str]]:
+    """The rows of an ``index.jsonl`` and, for each line that is not a row, ``"<path>:<n>: why"``.
+
+    A row is a JSON object holding every key of ``require``; blank lines are skipped. The reader
+    keeps going past bad lines: each caller picks its rule (a sweep rebuilds the index from the
+    records, the tables warn and count, a commit refuses). FileNotFoundError when there is none.
+    """
+    rows, bad = [], []
+    for n, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except ValueError as e:
+            bad.append(f"{path}:{n}: not a JSON line ({getattr(e, 'msg', e)})")
+            continue
+        missing = [k for k in require if not isinstance(row, dict) or k not in row]
+        if not isinstance(row, dict) or missing:
+            bad.append(f"{path}:{n}: " + (f"a trial row without {missing}" if isinstance(row, dict) else
+                                          f"a JSON {type(row).__name__}, not a trial row"))
+            continue
+        rows.append(row)
+    return rows, bad

@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import re
 import sys
 from pathlib import Path
 
@@ -39,8 +38,7 @@ from analysis.summary import tie_rate
 from ssr.core.config import TASKS
 
 SCENE_KEY = ["fold", "env", "policy_seed", "trial"]
-# A pretraining's sidecar: spotq-<task>-s<k>.json or transporter-<fold>-s<k>.json.
-_TRAINED = re.compile(rf"^(spotq|transporter)-({'|'.join(TASKS)})-s\d+\.json$")
+PRETRAININGS = ("spotq", "transporter")   # a sidecar's kind (older TransporterNet sidecars: its method)
 
 
 class GridStudyError(ValueError):
@@ -112,20 +110,21 @@ def comparison_table(base: pd.DataFrame, grids: dict[str, pd.DataFrame]) -> list
 def training_speed(checkpoints: Path, profile: str) -> dict[str, tuple[float, int]]:
     """{"spotq actions/s" | "transporter s/step": (median, sidecars)} from ``checkpoints/<profile>``.
 
-    A sidecar that is not JSON or lacks the fields is an error naming it (a corrupt sidecar must
-    not drop out of a speed figure unnoticed)."""
+    A sidecar counts by what it says it is, not by its file name (fine-tunings, kind
+    ``spotq-finetune``, are not a pretraining's speed). A sidecar that is not JSON or lacks the
+    fields is an error naming it (a corrupt sidecar must not drop out of a speed figure unnoticed)."""
     out: dict[str, list[float]] = {"spotq actions/s": [], "transporter s/step": []}
     for path in sorted((checkpoints / profile).glob("*.json")):
-        kind = _TRAINED.match(path.name)
-        if kind is None:   # fine-tuned policies and other files: not a pretraining's speed
-            continue
         try:
             side = json.loads(path.read_text())
-            if kind[1] == "spotq":
+            kind = side.get("kind") or side.get("method")
+            if kind not in PRETRAININGS:
+                continue
+            if kind == "spotq":
                 out["spotq actions/s"].append(float(side["actions"]) / float(side["wall_time_s"]))
             else:
                 out["transporter s/step"].append(float(side["s_per_step"]))
-        except (ValueError, KeyError, TypeError, ZeroDivisionError) as e:
+        except (ValueError, KeyError, TypeError, AttributeError, ZeroDivisionError) as e:
             raise GridStudyError(f"{path}: not a training sidecar with actions, wall_time_s or "
                                  f"s_per_step ({e}); regenerate it or move it aside") from e
     return {k: (float(np.median(v)), len(v)) for k, v in out.items() if v}

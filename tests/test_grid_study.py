@@ -61,10 +61,10 @@ def test_training_speed_from_sidecars(tmp_path, capsys):
     for profile, walls in (("cpu", (4000.0, 5000.0, 6000.0)), ("grid96", (10000.0,))):
         (root / profile).mkdir(parents=True)
         for i, wall in enumerate(walls):
-            side = {"actions": 20000, "wall_time_s": wall}
+            side = {"kind": "spotq", "actions": 20000, "wall_time_s": wall}
             (root / profile / f"spotq-{('stack', 'row', 'unstack')[i]}-s0.json").write_text(json.dumps(side))
-    (root / "cpu" / "transporter-row-s0.json").write_text(json.dumps({"s_per_step": 0.5}))
-    (root / "cpu" / "spotq-row-ft-stack-s0.json").write_text(json.dumps({"fine_tuned": True}))  # not a pretraining
+    (root / "cpu" / "transporter-row-s0.json").write_text(json.dumps({"method": "transporter", "s_per_step": 0.5}))
+    (root / "cpu" / "spotq-row-ft-stack-s0.json").write_text(json.dumps({"kind": "spotq-finetune"}))  # a fine-tuning
     assert grid_study.training_speed(root, "cpu") == {"spotq actions/s": (4.0, 3), "transporter s/step": (0.5, 1)}
     base = _write(tmp_path / "cpu", _rows([True], "cpu"))
     grid = _write(tmp_path / "g", _rows([True], "grid96"))

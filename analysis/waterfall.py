@@ -207,10 +207,20 @@ class Waterfall:
 
 
 class _Runs:
-    """Switch-run folders beside the manifest, each loaded once (None: not committed)."""
+    """Switch-run folders beside the manifest, each loaded once (None: not committed), and their
+    paired effects, each computed once (a base's floors serve every step measured from it)."""
 
     def __init__(self, root: Path):
-        self.root, self._cache = root, {}
+        self.root, self._cache, self._effects = root, {}, {}
+
+    def effect(self, base: str, run: str, method: str) -> dict | None:
+        """``switches.paired_effect`` of run ``run`` against ``base`` for ``method`` (None when
+        either is not committed)."""
+        key = (base, run, method)
+        if key not in self._effects:
+            a, b = self(base), self(run)
+            self._effects[key] = None if a is None or b is None else switches.paired_effect(a, b, method)
+        return self._effects[key]
 
     def __call__(self, name: str) -> pd.DataFrame | None:
         if name not in self._cache:
@@ -223,10 +233,9 @@ class _Runs:
 def perturbations(base: str, method: str, runs: _Runs,
                   named: dict[str, tuple[str, ...]]) -> tuple[Perturbation, ...]:
     """The committed perturbation runs of ``base`` that hold ``method``'s trials."""
-    got, ref = [], runs(base)
+    got = []
     for name in named.get(base, ()):
-        run = runs(name)
-        eff = None if ref is None or run is None else switches.paired_effect(ref, run, method)
+        eff = runs.effect(base, name, method)
         if eff and eff["pairs"]:
             b01, b10, _ = eff["mcnemar"]
             got.append(Perturbation(name, eff["pairs"], b01, b10))
@@ -238,8 +247,7 @@ def measure(step: Step, method: str, runs: _Runs, null: dict[str, str],
     """One step's paired effect on ``method`` (:class:`StepResult`; its ``quote`` set)."""
     if step.base is None:
         return StepResult(step, NO_SWITCH)
-    base, switched = runs(step.base), runs(step.switch)
-    eff = None if base is None or switched is None else switches.paired_effect(base, switched, method)
+    eff = runs.effect(step.base, step.switch, method)
     if eff is None or eff["pairs"] == 0:
         quote = step.quote(method)
         return StepResult(step, QUOTED if quote else NOT_MEASURED, quote=quote)
@@ -247,11 +255,9 @@ def measure(step: Step, method: str, runs: _Runs, null: dict[str, str],
     ours_only, paper_only = (b01, b10) if step.paper == "base" else (b10, b01)
     bar, low, high = metrics.paired_difference_interval(ours_only, paper_only, eff["pairs"])
     floor, floor_pairs = None, 0
-    rerun = runs(null[step.base]) if step.base in null else None
-    if rerun is not None:
-        ref = switches.paired_effect(base, rerun, method)
-        if ref["pairs"]:
-            floor, floor_pairs = switches.discordant(ref), ref["pairs"]
+    ref = runs.effect(step.base, null[step.base], method) if step.base in null else None
+    if ref is not None and ref["pairs"]:
+        floor, floor_pairs = switches.discordant(ref), ref["pairs"]
     return StepResult(step, MEASURED, eff["pairs"], ours_only, paper_only, 100 * bar, 100 * low,
                       100 * high, p, floor, floor_pairs,
                       perturbations=perturbations(step.base, method, runs, perturbed or {}))

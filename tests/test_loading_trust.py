@@ -131,3 +131,6 @@ def test_outputs_are_replaced_atomically(tmp_path):
     assert target.read_text() == "old" and sorted(p.name for p in target.parent.iterdir()) == ["tables.json"]
     files.write_text(target, "new")
     assert target.read_text() == "new" and len(list(target.parent.iterdir())) == 1
+    plain = tmp_path / "plain.txt"
+    plain.write_text("x")   # what open() gives a new file here: the replaced one reads the same
+    assert target.stat().st_mode & 0o777 == plain.stat().st_mode & 0o777 == files.NEW_FILE_MODE

@@ -34,6 +34,8 @@ def test_load_roundtrip_and_provenance(tmp_path):
     emb = load_spotq("stack", "smoke", checkpoint_dir=tmp_path)
     assert emb.name == "stack" and emb.sha256 == meta["sha256"]
     assert emb.train_steps == 42 and emb.annotated_actions == 17
+    from ssr.core.files import NEW_FILE_MODE  # the checkpoint and its sidecar: readable as open() makes files
+    assert {p.stat().st_mode & 0o777 for p in (path, path.with_suffix(".json"))} == {NEW_FILE_MODE}
     rng = np.random.default_rng(0)
     c = rng.integers(0, 256, (32, 32, 3), dtype=np.uint8)
     d = rng.random((32, 32, 3), dtype=np.float32) * 0.1

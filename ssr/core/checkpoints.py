@@ -10,6 +10,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from ssr.core.files import unique_temporary
 from ssr.core.provenance import REPO, git_commit, sha256_file
 
 __all__ = ["REPO", "CheckpointError", "git_commit", "load_checkpoint", "read_sidecar", "save_checkpoint", "sha256_file"]
@@ -25,9 +26,7 @@ def sidecar_path(path: str | os.PathLike) -> Path:
 
 def _unique_tmp(path: Path) -> Path:
     """A new, uniquely named temporary file beside ``path`` (two writers never share one)."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    os.close(fd)
-    return Path(tmp)
+    return unique_temporary(path, path.name + ".", ".tmp")
 
 
 def atomic_torch_save(path: str | os.PathLike, obj) -> str:

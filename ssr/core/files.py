@@ -1,7 +1,9 @@
 """Atomic file writes for outputs that readers may open at any time (tables, figures): a
 temporary name unique to the writer beside the target (``mkstemp``: created exclusively, never
 through a symlink), written, fsynced and renamed over the target, so a reader sees the old file
-or the new one, never half of one, and two writers never share a temporary."""
+or the new one, never half of one, and two writers never share a temporary. The file gets the
+mode a plain ``open()`` would give it (0o666 less the umask), not ``mkstemp``'s owner-only 0o600:
+tables and sidecars are for colleagues to read."""
 from __future__ import annotations
 
 import contextlib
@@ -11,6 +13,26 @@ from pathlib import Path
 from typing import Iterator
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)   # the only portable way to read it is to set it and put it back
+    os.umask(mask)
+    return mask
+
+
+NEW_FILE_MODE = 0o666 & ~_umask()   # read once, at import (single-threaded), never changed after
+
+
+def unique_temporary(path: Path, prefix: str, suffix: str) -> Path:
+    """A new, empty file beside ``path`` whose name no other writer has (``mkstemp``), with the
+    mode a new file gets by ``open()`` (:data:`NEW_FILE_MODE`)."""
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=prefix, suffix=suffix)
+    try:
+        os.fchmod(fd, NEW_FILE_MODE)
+    finally:
+        os.close(fd)
+    return Path(name)
+
+
 @contextlib.contextmanager
 def replacing(path: str | os.PathLike) -> Iterator[Path]:
     """A temporary path to write (by any library: ``fig.savefig(tmp)``); renamed over ``path``
@@ -18,9 +40,7 @@ def replacing(path: str | os.PathLike) -> Iterator[Path]:
     suffix, so writers that pick the format from it (matplotlib) still do."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}")
-    os.close(fd)
-    tmp = Path(name)
+    tmp = unique_temporary(path, f".{path.name}.", f".tmp{path.suffix}")
     try:
         yield tmp
         with open(tmp, "rb+") as f:

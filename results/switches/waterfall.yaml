@@ -36,10 +36,11 @@ steps:
     paper: switch
     note: no arm model here
   - name: demonstrations
-    why: scripted oracle demos here; a person clicking in the paper
-    base: default_seed0
-    switch: clicked_demos
+    why: "scripted, pixel-exact demos here; a person clicking in the paper (drawn as click noise of 5 mm and 5 degrees)"
+    base: demo_noise_0mm
+    switch: demo_noise_5mm
     paper: switch
+    note: "measured from the sigma-0 set (the same clicks as the default demos, made in today's world; the committed default demos were made before the place heights were restored, so their stack and vertical-square frames differ); no null run of that base, read it against the perturbation floor. At 10 mm / 10 degrees SSR-CCD falls 125 -> 97 of 200 (p = 0.008), unstack 49 -> 16"
   - name: the original code's SSR
     why: "the paper's SSR here; the original code's test loop in the paper (CCD: test-match reference, 6 mm smoothing, demo history copied from the current frame, no unstack grasp ASE, re-match at the demo action's rotation; L2CD: copied demo history)"
     base: default_seed0

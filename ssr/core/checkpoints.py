@@ -10,7 +10,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ssr.core.files import unique_temporary
+from ssr.core.files import write_text
 from ssr.core.provenance import REPO, git_commit, sha256_file
 
 __all__ = ["REPO", "CheckpointError", "git_commit", "load_checkpoint", "read_sidecar", "save_checkpoint", "sha256_file"]
@@ -22,11 +22,6 @@ class CheckpointError(RuntimeError):
 
 def sidecar_path(path: str | os.PathLike) -> Path:
     return Path(path).with_suffix(".json")
-
-
-def _unique_tmp(path: Path) -> Path:
-    """A new, uniquely named temporary file beside ``path`` (two writers never share one)."""
-    return unique_temporary(path, path.name + ".", ".tmp")
 
 
 def atomic_torch_save(path: str | os.PathLike, obj) -> str:
@@ -62,9 +57,7 @@ def save_checkpoint(path: str | os.PathLike, payload: dict, sidecar: dict) -> di
     meta.setdefault("commit", git_commit())
     meta["saved_at"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     meta["size_bytes"] = path.stat().st_size
-    stmp = _unique_tmp(sidecar_path(path))
-    stmp.write_text(json.dumps(meta, indent=2, sort_keys=True, default=str) + "\n")
-    os.replace(stmp, sidecar_path(path))
+    write_text(sidecar_path(path), json.dumps(meta, indent=2, sort_keys=True, default=str) + "\n")
     return meta
 
 

@@ -22,17 +22,6 @@ def _umask() -> int:
 NEW_FILE_MODE = 0o666 & ~_umask()   # read once, at import (single-threaded), never changed after
 
 
-def unique_temporary(path: Path, prefix: str, suffix: str) -> Path:
-    """A new, empty file beside ``path`` whose name no other writer has (``mkstemp``), with the
-    mode a new file gets by ``open()`` (:data:`NEW_FILE_MODE`)."""
-    fd, name = tempfile.mkstemp(dir=path.parent, prefix=prefix, suffix=suffix)
-    try:
-        os.fchmod(fd, NEW_FILE_MODE)
-    finally:
-        os.close(fd)
-    return Path(name)
-
-
 @contextlib.contextmanager
 def replacing(path: str | os.PathLike) -> Iterator[Path]:
     """A temporary path to write (by any library: ``fig.savefig(tmp)``); renamed over ``path``
@@ -40,7 +29,12 @@ def replacing(path: str | os.PathLike) -> Iterator[Path]:
     suffix, so writers that pick the format from it (matplotlib) still do."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = unique_temporary(path, f".{path.name}.", f".tmp{path.suffix}")
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".tmp{path.suffix}")
+    try:
+        os.fchmod(fd, NEW_FILE_MODE)   # mkstemp's owner-only 0o600 would survive the rename
+    finally:
+        os.close(fd)
+    tmp = Path(name)
     try:
         yield tmp
         with open(tmp, "rb+") as f:

@@ -277,10 +277,12 @@ def read_index(path: str | os.PathLike, require: tuple[str, ...] = ()) -> tuple[
         except ValueError as e:
             bad.append(f"{path}:{n}: not a JSON line ({getattr(e, 'msg', e)})")
             continue
-        missing = [k for k in require if not isinstance(row, dict) or k not in row]
-        if not isinstance(row, dict) or missing:
-            bad.append(f"{path}:{n}: " + (f"a trial row without {missing}" if isinstance(row, dict) else
-                                          f"a JSON {type(row).__name__}, not a trial row"))
+        if not isinstance(row, dict):
+            bad.append(f"{path}:{n}: a JSON {type(row).__name__}, not a trial row")
+            continue
+        missing = [k for k in require if k not in row]
+        if missing:
+            bad.append(f"{path}:{n}: a trial row without {missing}")
             continue
         rows.append(row)
     return rows, bad

@@ -35,7 +35,7 @@ import pandas as pd
 from analysis import switches
 from analysis.loading import load_trials
 from analysis.summary import tie_rate
-from ssr.core.config import TASKS
+from ssr.core.config import TASKS, checkpoint_folder_of
 
 SCENE_KEY = ["fold", "env", "policy_seed", "trial"]
 PRETRAININGS = ("spotq", "transporter")   # a sidecar's kind (older TransporterNet sidecars: its method)
@@ -108,7 +108,8 @@ def comparison_table(base: pd.DataFrame, grids: dict[str, pd.DataFrame]) -> list
 
 
 def training_speed(checkpoints: Path, profile: str) -> dict[str, tuple[float, int]]:
-    """{"spotq actions/s" | "transporter s/step": (median, sidecars)} from ``checkpoints/<profile>``.
+    """{"spotq actions/s" | "transporter s/step": (median, sidecars)} from ``checkpoints/<profile>``
+    (``profile``: a checkpoint folder, ``ssr.core.config.checkpoint_folder_of``).
 
     A sidecar counts by what it says it is, not by its file name (fine-tunings, kind
     ``spotq-finetune``, are not a pretraining's speed). A sidecar that is not JSON or lacks the
@@ -133,7 +134,7 @@ def training_speed(checkpoints: Path, profile: str) -> dict[str, tuple[float, in
 def speed_table(checkpoints: Path, profiles: list[str]) -> list[str]:
     lines = ["| profile | SPOT-Q actions/s (sidecars) | TransporterNet s/step (sidecars) |", "|---|---|---|"]
     for profile in profiles:
-        speed = training_speed(checkpoints, profile)
+        speed = training_speed(checkpoints, checkpoint_folder_of(profile))
         cells = [f"{speed[k][0]:.2f} ({speed[k][1]})" if k in speed else "no sidecar"
                  for k in ("spotq actions/s", "transporter s/step")]
         lines.append(f"| {profile} | " + " | ".join(cells) + " |")

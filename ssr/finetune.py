@@ -74,9 +74,10 @@ def finetune_base(base: str, fold: str, profile: Profile, seed: int, recipe: Fin
     paths = [demo_path(fold, profile.name, i, demo_dir) for i in range(profile.eval.n_demos)]
     demos = load_demos(fold, profile.name, profile.eval.n_demos, demo_dir)
     demo_meta = [{"path": _rel(p), "sha256": sha256_file(p)} for p in paths]
-    base_path = checkpoint_path(base, profile.name, checkpoint_dir, seed)
-    emb = load_spotq(base, profile.name, checkpoint_dir, device=device, seed=seed)
-    target = ft.finetuned_path(base, fold, profile.name, out, seed, recipe.train)
+    base_path = checkpoint_path(base, profile.name, checkpoint_dir, seed, profile.checkpoint_folder)
+    emb = load_spotq(base, profile.name, checkpoint_dir, device=device, seed=seed,
+                     folder=profile.checkpoint_folder)
+    target = ft.finetuned_path(base, fold, profile.name, out, seed, recipe.train, profile.checkpoint_folder)
     recipe_cfg = {f.name: getattr(recipe, f.name) for f in fields(FinetuneRecipe)}
     if target.exists() and not force:
         try:
@@ -168,7 +169,8 @@ def run_job(cfg: DictConfig | FinetuneJobCfg) -> list[dict]:
     ckpt, demos = REPO / job.checkpoint_dir, REPO / job.demo_dir
     metas = []
     for base in other_tasks(job.fold):
-        product = finetuned_path(base, job.fold, job.profile.name, _out_dir(job), job.seed, recipe.train)
+        product = finetuned_path(base, job.fold, job.profile.name, _out_dir(job), job.seed, recipe.train,
+                                 job.profile.checkpoint_folder)
         try:
             with exclusive(product, f"{base} on {job.fold} seed {job.seed}"):
                 meta = finetune_base(base, job.fold, job.profile, job.seed, recipe, ckpt, _out_dir(job), demos,

@@ -91,7 +91,8 @@ class PretrainJob:
     def checkpoint(self) -> Path:
         from ssr.methods.spotq.policy import checkpoint_path
 
-        return checkpoint_path(self.task, self.profile.name, self.checkpoint_dir, self.seed)
+        return checkpoint_path(self.task, self.profile.name, self.checkpoint_dir, self.seed,
+                               self.profile.checkpoint_folder)
 
 
 def resolve(cfg: DictConfig) -> PretrainJob:

@@ -83,7 +83,8 @@ def _paths(c: TransporterTrainCfg) -> tuple[Path, Path]:
     from ssr.methods.training import RESUME_FILE
     from ssr.methods.transporter.layout import fold_paths
 
-    run_dir, ckpt = fold_paths(c.fold, c.profile.name, c.seed, REPO / c.run_dir, REPO / c.checkpoint_dir, c.demo_set)
+    run_dir, ckpt = fold_paths(c.fold, c.profile.name, c.seed, REPO / c.run_dir, REPO / c.checkpoint_dir, c.demo_set,
+                               folder=c.profile.checkpoint_folder)
     return run_dir / RESUME_FILE, ckpt
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import asdict
 
 import pytest
 
@@ -67,3 +68,28 @@ def test_a_checkpoint_copied_over_another_is_refused(tmp_path):
         load_spotq("stack", "smoke", checkpoint_dir=tmp_path, seed=0)
     _copy("spotq-unstack-s0", folder)
     assert load_spotq("unstack", "smoke", checkpoint_dir=tmp_path, seed=0).name == "unstack"
+
+
+def test_a_profile_s_checkpoints_key_points_every_method_at_its_folder():
+    """``profile.checkpoints`` moves where SPOT-Q, SSR, the fine-tuned SSR and TransporterNet look
+    (the cpu profile points at checkpoints/retrain/cpu), and no trial's fingerprint sees the key."""
+    from ssr.harness.fingerprint import trial_inputs
+    from ssr.methods import build_method
+
+    moved = load_profile("smoke", {"checkpoints": "nowhere/smoke"})
+    assert moved.checkpoint_folder == "nowhere/smoke" and load_profile("smoke").checkpoint_folder == "smoke"
+    for method in ("spot_q", "ssr_ccd", "ssr_ccd_ft", "transporter"):
+        with pytest.raises(CheckpointError, match="checkpoints/nowhere/smoke/"):
+            build_method(method, "row", moved)
+    assert load_profile("cpu").checkpoint_folder == "retrain/cpu"
+    assert load_profile("grid96").checkpoint_folder == "grid96"     # a profile built on cpu keeps its own
+    common = dict(method="spot_q", options={}, policy_seed=0, env={}, fold="row", trial=0, trial_seed=1,
+                  checkpoints={}, demos={})
+    same = trial_inputs(profile=asdict(load_profile("smoke")), **common)
+    assert trial_inputs(profile=asdict(moved), **common) == same
+
+
+@pytest.mark.parametrize("bad", ["../cpu", "/abs", "a//b", ""])
+def test_a_checkpoints_key_outside_checkpoints_is_refused(bad):
+    with pytest.raises(ValueError, match="give a folder under checkpoints/"):
+        load_profile("smoke", {"checkpoints": bad})

@@ -4,6 +4,7 @@ import json
 import pytest
 
 from analysis import grid_study
+from ssr.core.config import checkpoint_folder_of
 from test_metrics import trial
 
 
@@ -57,15 +58,17 @@ def test_no_shared_scene_is_an_error(tmp_path, capsys):
 
 
 def test_training_speed_from_sidecars(tmp_path, capsys):
+    """Speeds are read from each profile's checkpoint folder: cpu's yaml points it elsewhere."""
     root = tmp_path / "checkpoints"
-    for profile, walls in (("cpu", (4000.0, 5000.0, 6000.0)), ("grid96", (10000.0,))):
+    cpu = checkpoint_folder_of("cpu")
+    for profile, walls in ((cpu, (4000.0, 5000.0, 6000.0)), ("grid96", (10000.0,))):
         (root / profile).mkdir(parents=True)
         for i, wall in enumerate(walls):
             side = {"kind": "spotq", "actions": 20000, "wall_time_s": wall}
             (root / profile / f"spotq-{('stack', 'row', 'unstack')[i]}-s0.json").write_text(json.dumps(side))
-    (root / "cpu" / "transporter-row-s0.json").write_text(json.dumps({"method": "transporter", "s_per_step": 0.5}))
-    (root / "cpu" / "spotq-row-ft-stack-s0.json").write_text(json.dumps({"kind": "spotq-finetune"}))  # a fine-tuning
-    assert grid_study.training_speed(root, "cpu") == {"spotq actions/s": (4.0, 3), "transporter s/step": (0.5, 1)}
+    (root / cpu / "transporter-row-s0.json").write_text(json.dumps({"method": "transporter", "s_per_step": 0.5}))
+    (root / cpu / "spotq-row-ft-stack-s0.json").write_text(json.dumps({"kind": "spotq-finetune"}))  # a fine-tuning
+    assert grid_study.training_speed(root, cpu) == {"spotq actions/s": (4.0, 3), "transporter s/step": (0.5, 1)}
     base = _write(tmp_path / "cpu", _rows([True], "cpu"))
     grid = _write(tmp_path / "g", _rows([True], "grid96"))
     assert grid_study.main([base, grid, "--checkpoints", str(root)]) == 0

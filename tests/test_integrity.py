@@ -2,6 +2,7 @@
 import hashlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import time
@@ -275,9 +276,11 @@ def demo_root(tmp_path):
 
 
 def test_shipped_demos_have_matching_sidecars():
+    """demos/<profile>/<task>/, or demos/<profile>-v<k>/<task>/ for a profile's older kept set (cpu-v2)."""
     for path in sorted(DEMO_DIR.glob("*/*/demo_*.mcap")):
         side = json.loads(path.with_suffix(".json").read_text())
-        assert side["task"] == path.parent.name and side["profile"] == path.parent.parent.name
+        profile = re.sub(r"-v\d+$", "", path.parent.parent.name)
+        assert side["task"] == path.parent.name and side["profile"] == profile
         assert side["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
     demos = load_demos("row", "smoke", 2)
     assert all(d.sha256 and len(d.sha256) == 64 for d in demos)

@@ -197,7 +197,8 @@ def test_grid_profiles_are_the_cpu_profile_but_for_the_grid(profile, grid, tmp_p
     from ssr.harness.fingerprint import flatten
 
     got, cpu = flatten(asdict(load_profile(profile))), flatten(asdict(load_profile("cpu")))
-    assert {k: v for k, v in got.items() if cpu[k] != v} == {"name": profile, **grid}
+    # and their own checkpoint folder (cpu's points at checkpoints/retrain/cpu)
+    assert {k: v for k, v in got.items() if cpu[k] != v} == {"name": profile, "checkpoints": None, **grid}
     (tmp_path / "a.yaml").write_text("defaults: [b]\nname: a\n")
     (tmp_path / "b.yaml").write_text("defaults: [a]\nname: b\n")
     with pytest.raises(ValueError, match="includes itself"):

@@ -1,6 +1,8 @@
 # Default profile: the paper's method scaled to a 2-core laptop (see README "Profiles").
 # Numbers here are chosen by measurement (python -m ssr.bench world|spotq); reasons inline.
 name: cpu
+checkpoints: retrain/cpu  # the policies retrained in the restored world (issue 20); checkpoints/cpu holds the
+                          # v2 policies that results/cpu ran until the comparison is re-run (checkpoints/README.md)
 world:
   heightmap_px: 64      # 7 mm pixels: a 5 cm block is 7 px; the all-rotation forward stays ~tens of ms
   n_rotations: 8        # 45 deg steps; cubes are 90-deg symmetric, so 0/90 and 45/135 cover every face

@@ -4,6 +4,7 @@ defaults:
   - cpu
   - _self_
 name: grid48
+checkpoints: null    # its own checkpoints/<name>/, not the cpu profile's folder
 world:
   heightmap_px: 48
 transporter:

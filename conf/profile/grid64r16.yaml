@@ -5,6 +5,7 @@ defaults:
   - cpu
   - _self_
 name: grid64r16
+checkpoints: null    # its own checkpoints/<name>/, not the cpu profile's folder
 world:
   n_rotations: 16
 transporter:

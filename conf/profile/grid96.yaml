@@ -5,6 +5,7 @@ defaults:
   - cpu
   - _self_
 name: grid96
+checkpoints: null    # its own checkpoints/<name>/, not the cpu profile's folder
 world:
   heightmap_px: 96
 transporter:

@@ -120,10 +120,19 @@ class EvalCfg:
 @dataclass
 class Profile:
     name: str = "cpu"
+    # The folder under checkpoints/ that holds this profile's trained models (null: its name). A
+    # pointer, not a move: swapping a profile's models this way adds no binary diff to the repository.
+    # Not part of a trial's fingerprint (the models' sha256s are).
+    checkpoints: Optional[str] = None
     world: WorldCfg = field(default_factory=WorldCfg)
     spotq: SpotQCfg = field(default_factory=SpotQCfg)
     transporter: TransporterCfg = field(default_factory=TransporterCfg)
     eval: EvalCfg = field(default_factory=EvalCfg)
+
+    @property
+    def checkpoint_folder(self) -> str:
+        """``checkpoints/<this>/`` holds the profile's SPOT-Q, fine-tuned and TransporterNet models."""
+        return self.checkpoints or self.name
 
 
 @dataclass
@@ -179,6 +188,14 @@ def load_profile(name: str, overrides: dict | None = None) -> Profile:
     return prof
 
 
+def checkpoint_folder_of(name: str) -> str:
+    """The folder under checkpoints/ of profile ``name``'s models: its yaml's ``checkpoints``, else the
+    name itself (also for a name without a yaml, e.g. a profile folder of a test)."""
+    if not (CONF_DIR / "profile" / f"{name}.yaml").is_file():
+        return name
+    return load_profile(name).checkpoint_folder
+
+
 def load_env(name: str, overrides: dict | None = None) -> EnvCfg:
     env = _load(EnvCfg, CONF_DIR / "env" / f"{name}.yaml", overrides)
     validate_env(env)
@@ -197,6 +214,9 @@ def validate_profile(prof: Profile) -> None:
     """Reject values the code cannot run with, with a message that says what to change."""
     if not NAME_PATTERN.match(prof.name):
         raise ValueError(f"name={prof.name!r}: give a plain name (letters, digits, _ . -), e.g. cpu")
+    if prof.checkpoints is not None and not all(NAME_PATTERN.match(part) for part in prof.checkpoints.split("/")):
+        raise ValueError(f"checkpoints={prof.checkpoints!r}: give a folder under checkpoints/ as plain names "
+                         "joined by / (letters, digits, _ . -), e.g. retrain/cpu, or null for the profile's name")
     w = prof.world
     if w.heightmap_px < 16 or w.heightmap_px % 8:
         raise ValueError(f"world.heightmap_px={w.heightmap_px}: must be a multiple of 8 and >= 16")

@@ -13,9 +13,10 @@ The *inputs* of a trial are a JSON-able dict:
 - ``files``: {``options.<key>``: sha256} of every option value that names an existing file, only
   when there is one (``ssr.harness.jobs.option_files``).
 
-Left out, because they cannot change what happens in a trial: :data:`NOT_DECIDING` (how many
-trials a profile runs by default, checkpoint-save intervals, training thread counts, and SSR's
-on-disk ASE cache directory), and everything outside the dict (torch threads, progress bars,
+Left out, because they cannot change what happens in a trial: :data:`NOT_DECIDING` (the folder
+of a profile's checkpoints, whose files enter by sha256; how many trials a profile runs by
+default, checkpoint-save intervals, training thread counts, and SSR's on-disk ASE cache
+directory), and everything outside the dict (torch threads, progress bars,
 ``out=``, ``trials=``, ``first_trial=``, launchers, the git commit; the record's ``provenance``
 keeps the commit and the thread count). The trial's result itself is determined by the inputs
 and the code.
@@ -41,8 +42,8 @@ OMITTED_AT_DEFAULT: dict[str, Any] = {
     "original_code": False, "demo_history": "real", "drop_unstack_grasp": False,
     "rematch_rotations": "all", "demo_set": None,
 }
-NOT_DECIDING = ("profile.eval.trials", "profile.spotq.checkpoint_every_s", "profile.spotq.threads",
-                "profile.transporter.checkpoint_every_s", "profile.transporter.threads",
+NOT_DECIDING = ("profile.checkpoints", "profile.eval.trials", "profile.spotq.checkpoint_every_s",
+                "profile.spotq.threads", "profile.transporter.checkpoint_every_s", "profile.transporter.threads",
                 "method.options.cache_dir")
 
 

@@ -32,7 +32,8 @@ def load_embedders(fold: str, profile: Profile, policy_seed: int = 0, paths: Seq
     from ssr.methods.spotq.policy import load_spotq, load_spotq_file
 
     if not paths:
-        return [load_spotq(t, profile.name, seed=policy_seed, world=profile.world) for t in other_tasks(fold)]
+        return [load_spotq(t, profile.name, seed=policy_seed, world=profile.world,
+                           folder=profile.checkpoint_folder) for t in other_tasks(fold)]
     embedders = [load_spotq_file(p, expect_world=profile.world, expect={"kind": "spotq"}) for p in paths]
     own = [p for p, e in zip(paths, embedders) if e.name == fold]
     if own:
@@ -82,7 +83,8 @@ def _ssr_ft(mode: str) -> Builder:
         n, root = profile.eval.n_demos, demo_set_root(options.demo_set)
         demos = load_demos(fold, profile.name, n, root, px=profile.world.heightmap_px)
         shas = [sha256_file(demo_path(fold, profile.name, i, root)) for i in range(n)]
-        embedders = [load_finetuned(b, fold, profile.name, options.checkpoint_dir, policy_seed, options.finetune, shas)
+        embedders = [load_finetuned(b, fold, profile.name, options.checkpoint_dir, policy_seed, options.finetune, shas,
+                                     folder=profile.checkpoint_folder)
                      for b in other_tasks(fold)]
         match = {f.name: getattr(options, f.name) for f in fields(MatchOptions) if f.name != "demo_set"}
         # train_steps: the fine-tuning steps on the fold's demos
@@ -98,7 +100,8 @@ def _spot_q(fold: str, profile: Profile, env_cfg: EnvCfg, policy_seed: int, opti
         embedder = load_spotq_file(options.checkpoint, expect_world=profile.world,
                                    expect={"kind": "spotq", "task": fold})
     else:
-        embedder = load_spotq(fold, profile.name, seed=policy_seed, world=profile.world)
+        embedder = load_spotq(fold, profile.name, seed=policy_seed, world=profile.world,
+                              folder=profile.checkpoint_folder)
     return SpotQPolicy(embedder, _place_dilation(fold))
 
 

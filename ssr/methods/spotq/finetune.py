@@ -104,11 +104,13 @@ def tag(train: Layers | str) -> str:
 
 
 def finetuned_path(base: str, fold: str, profile_name: str, checkpoint_dir: str | Path | None = None,
-                   seed: int = 0, train: Layers | str = Layers.all) -> Path:
-    """``<checkpoint_dir>/<profile>/spotq-<base>-ft-<fold>-s<seed>.pt`` (``-fthead-`` for train=head)."""
+                   seed: int = 0, train: Layers | str = Layers.all, folder: str | None = None) -> Path:
+    """``<checkpoint_dir>/<folder>/spotq-<base>-ft-<fold>-s<seed>.pt`` (``-fthead-`` for train=head;
+    folder: the profile's ``checkpoint_folder``, default ``profile_name``)."""
     if check_task(base) == check_task(fold):
         raise ValueError(f"base policy {base!r} is the fold's own task: SSR never uses it (leave-one-out)")
-    return Path(checkpoint_dir or CHECKPOINT_DIR) / profile_name / f"spotq-{base}-{tag(train)}-{fold}-s{int(seed)}.pt"
+    return (Path(checkpoint_dir or CHECKPOINT_DIR) / (folder or profile_name)
+            / f"spotq-{base}-{tag(train)}-{fold}-s{int(seed)}.pt")
 
 
 def finetune_command(fold: str, profile_name: str, seed: int = 0, train: Layers | str = Layers.all) -> str:
@@ -118,13 +120,13 @@ def finetune_command(fold: str, profile_name: str, seed: int = 0, train: Layers 
 
 def load_finetuned(base: str, fold: str, profile_name: str, checkpoint_dir: str | Path | None = None,
                    seed: int = 0, train: Layers | str = Layers.all, demo_sha256s: Sequence[str] | None = None,
-                   device: str = "cpu") -> SpotQEmbedder:
+                   device: str = "cpu", folder: str | None = None) -> SpotQEmbedder:
     """Base policy ``base`` fine-tuned on ``fold``'s demos, as an embedder named ``<base>-ft-<fold>``.
 
     Raises CheckpointError (naming the finetune command) when the file is missing or corrupt, was
     fine-tuned on other demos than ``demo_sha256s``, or from a base checkpoint that has since been
     replaced."""
-    path = finetuned_path(base, fold, profile_name, checkpoint_dir, seed, train)
+    path = finetuned_path(base, fold, profile_name, checkpoint_dir, seed, train, folder)
     cmd = finetune_command(fold, profile_name, seed, train)
     emb = load_spotq_file(path, cmd, expect_world=load_profile(profile_name).world, device=device,
                           expect={"kind": "spotq-finetune", "profile": profile_name})

@@ -27,13 +27,16 @@ CHECKPOINT_DIR = REPO / "checkpoints"
 FORMAT_VERSION = 1
 
 
-def checkpoint_path(task: str, profile_name: str, checkpoint_dir: str | Path | None = None, seed: int = 0) -> Path:
-    """``<checkpoint_dir>/<profile>/spotq-<task>-s<seed>.pt`` (checkpoint_dir defaults to the repo's).
+def checkpoint_path(task: str, profile_name: str, checkpoint_dir: str | Path | None = None, seed: int = 0,
+                    folder: str | None = None) -> Path:
+    """``<checkpoint_dir>/<folder>/spotq-<task>-s<seed>.pt`` (checkpoint_dir defaults to the repo's).
 
-    seed: the training seed (``python -m ssr.pretrain seed=k``); the sweep's ``policy_seed``."""
+    seed: the training seed (``python -m ssr.pretrain seed=k``); the sweep's ``policy_seed``.
+    folder: the profile's ``checkpoint_folder`` (``Profile.checkpoints``; default its name)."""
     if int(seed) < 0:
         raise ValueError(f"seed={seed}: training seeds are >= 0")
-    return Path(checkpoint_dir or CHECKPOINT_DIR) / profile_name / f"spotq-{check_task(task)}-s{int(seed)}.pt"
+    name = f"spotq-{check_task(task)}-s{int(seed)}.pt"
+    return Path(checkpoint_dir or CHECKPOINT_DIR) / (folder or profile_name) / name
 
 
 def pretrain_command(task: str, profile_name: str, seed: int = 0) -> str:
@@ -128,15 +131,17 @@ def load_spotq_file(path: str | Path, make_cmd: str | None = None, expect_world:
 
 
 def load_spotq(task: str, profile_name: str, checkpoint_dir: str | Path | None = None,
-               device: str = "cpu", seed: int = 0, world: WorldCfg | None = None) -> SpotQEmbedder:
+               device: str = "cpu", seed: int = 0, world: WorldCfg | None = None,
+               folder: str | None = None) -> SpotQEmbedder:
     """The shipped SPOT-Q model of ``task`` for profile ``profile_name`` and training seed ``seed``.
 
     world: the grid the policy will see (default: the named profile's; pass the run's own when its
-    profile overrides heightmap_px or n_rotations). Raises CheckpointError naming
+    profile overrides heightmap_px or n_rotations); folder: the run's ``profile.checkpoint_folder``
+    (default ``profile_name``). Raises CheckpointError naming
     ``python -m ssr.pretrain task=<task> profile=<profile> seed=<k>`` when the file is missing, and
     refusing a file whose sha256 differs from its sidecar or whose grid differs from ``world``."""
     world = world or load_profile(profile_name).world
-    return load_spotq_file(checkpoint_path(task, profile_name, checkpoint_dir, seed),
+    return load_spotq_file(checkpoint_path(task, profile_name, checkpoint_dir, seed, folder),
                            pretrain_command(task, profile_name, seed), expect_world=world, device=device,
                            expect={"kind": "spotq", "task": task, "seed": int(seed), "profile": profile_name})
 

@@ -235,7 +235,8 @@ class SpotQTrainer(TrainingRun):
 
     @property
     def shipped_path(self) -> Path:
-        return checkpoint_path(self.task, self.profile.name, self.checkpoint_dir, self.seed)
+        return checkpoint_path(self.task, self.profile.name, self.checkpoint_dir, self.seed,
+                               self.profile.checkpoint_folder)
 
     @property
     def curve_title(self) -> str:

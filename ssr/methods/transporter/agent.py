@@ -118,13 +118,15 @@ class TransporterPolicy:
 
 def build_transporter(fold: str, profile: Profile | str, *, env=None, checkpoint: str | os.PathLike | None = None,
                       seed: int = 0) -> TransporterPolicy:
-    """The method builder: loads checkpoints/<profile.name>/transporter-<fold>-s<seed>.pt (or ``checkpoint``).
+    """The method builder: loads ``checkpoints/<profile.checkpoint_folder>/transporter-<fold>-s<seed>.pt``
+    (or ``checkpoint``).
 
     env is accepted for the registry's uniform call and unused (TransporterNet just sees observations)."""
     check_task(fold)
     profile = load_profile(profile) if isinstance(profile, str) else profile
     cmd = train_command(fold, profile.name, seed)
-    path = checkpoint_path(fold, profile.name, seed) if checkpoint is None else Path(checkpoint)
+    path = Path(checkpoint) if checkpoint is not None else \
+        checkpoint_path(fold, profile.name, seed, folder=profile.checkpoint_folder)
     # sidecars before "kind" skip that check; a shipped checkpoint was trained on the default demos,
     # so one trained on a demo set (its sidecar names the set) is refused under the shipped name
     expect = {"kind": "transporter", "fold": fold, "profile": profile.name,

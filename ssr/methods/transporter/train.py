@@ -292,7 +292,8 @@ def train_fold(fold: str, profile: Profile, seed: int = 0, steps: int | None = N
     demos = load_demos(fold, profile.name, n_demos, root=set_root(demo_root, demo_set))
     if len(demos) < n_demos:
         raise TransporterTrainError(f"load_demos({fold!r}, {profile.name!r}, {n_demos}) returned {len(demos)} demos")
-    run_dir, ckpt = fold_paths(fold, profile.name, seed, run_root, checkpoint_root, demo_set)
+    run_dir, ckpt = fold_paths(fold, profile.name, seed, run_root, checkpoint_root, demo_set,
+                                folder=profile.checkpoint_folder)
     with stop_on_signals() as stop:
         return train(demos, profile, steps=steps, run_dir=run_dir, checkpoint_path=ckpt, seed=int(seed), fresh=fresh,
                      stop=stop, progress=progress, demo_set=demo_set)

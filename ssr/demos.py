@@ -34,7 +34,9 @@ from ssr.world.tasks import TASK_SPECS
 if TYPE_CHECKING:
     from ssr.world.demonstrator import ClickNoise  # imported late at run time: it brings pybullet
 
-MAX_SEED_TRIES = 40
+MAX_SEED_TRIES = 40    # seeds tried per demo asked for
+MAX_CLICK_TRIES = 40   # clickings of one scene (redo=scene)
+REDO_RULES = ("scene", "seed")   # how a noisy demo that fails the task check is redone (docs/demo_noise.md)
 
 
 def expected_progress(task: str, k: int, primitive: str) -> int:
@@ -49,19 +51,21 @@ def expected_progress(task: str, k: int, primitive: str) -> int:
 
 # ------------------------------------------------------------------------------ recording
 def record_scripted(task: str, profile: Profile, seed: int, variant: str,
-                    noise: ClickNoise | None = None) -> Demo | None:
+                    noise: ClickNoise | None = None, click: int = 0) -> Demo | None:
     """Run the oracle for 3 pairs from ``seed``; None unless every pair advanced progress by one.
-    With active ``noise`` each of its actions is clicked with that noise, and the noisy action is
-    the one executed and recorded; ``demo.noise["offsets"]`` keeps each action's realised
-    [d_row, d_col, d_rot] (pixels, rotation steps), as the kept demos are the lucky draws."""
+    With active ``noise`` each of its actions is clicked with that noise (draws of the scene's
+    ``click``-th clicking, ``ClickNoise.seed_of``), and the noisy action is the one executed and
+    recorded; ``demo.noise["offsets"]`` keeps each action's realised [d_row, d_col, d_rot] (pixels,
+    rotation steps), as the kept demos are the lucky draws."""
     from ssr.world.demonstrator import Oracle
     from ssr.world.env import BlockWorld
 
-    rng = noise.rng(seed) if noise is not None and noise.active else None
+    rng = noise.rng(seed, click) if noise is not None and noise.active else None
     with BlockWorld(task, profile) as world:
         obs = world.reset(seed, clean=True)  # the original filters demo scenes only
         oracle = Oracle(world, variant, seed)
-        demo = Demo(task, seed, variant, noise={**noise.describe(seed), "offsets": []} if rng is not None else None)
+        demo = Demo(task, seed, variant,
+                    noise={**noise.describe(seed, click), "offsets": []} if rng is not None else None)
         for k in range(2 * PAIRS):
             action = oracle.act(obs)
             if action.primitive != PRIMITIVES[k % 2]:  # a grasp failed: not a clean demo
@@ -82,9 +86,26 @@ def record_scripted(task: str, profile: Profile, seed: int, variant: str,
     return demo
 
 
-def scripted_set(task: str, profile: Profile, n: int, noise: ClickNoise | None = None) -> tuple[list[Demo], list[int]]:
+def check_redo(redo: str) -> str:
+    if redo not in REDO_RULES:
+        raise DemoError(f"redo={redo!r}: valid: {', '.join(REDO_RULES)} (how a noisy demo that fails the "
+                        "task check is redone: on its own scene with fresh clicks, or from the next seed)")
+    return redo
+
+
+def scripted_set(task: str, profile: Profile, n: int, noise: ClickNoise | None = None,
+                 redo: str = "scene") -> tuple[list[Demo], list[int]]:
     """n clean, varied demos of ``task`` from the demo seed range (disjoint from test seeds), and the
-    seeds tried that gave no clean demo (each redone from the next seed)."""
+    seeds tried that gave no clean demo (each redone from the next seed).
+
+    redo (with active ``noise``): ``scene`` keeps the noiseless set's scenes and variants and clicks
+    each again, with fresh draws, until its noisy demo passes the task check (the count of failed
+    clicks is ``demo.noise["failed_clicks"]``), so a noisy set differs from the noiseless one in its
+    clicks only; ``seed`` (the first rule) redoes a failed noisy demo from the next seed."""
+    check_redo(redo)
+    if noise is not None and noise.active and redo == "scene":
+        clean, failed = scripted_set(task, profile, n)
+        return [_clicked_again(task, profile, d.seed, d.variant, noise) for d in clean], failed
     variants = TASK_SPECS[task].variants
     base = profile.eval.demo_seed_base + 1000 * TASKS.index(task)
     demos: list[Demo] = []
@@ -104,9 +125,21 @@ def scripted_set(task: str, profile: Profile, n: int, noise: ClickNoise | None =
     return demos, failed
 
 
-def scripted_demos(task: str, profile: Profile, n: int, noise: ClickNoise | None = None) -> list[Demo]:
+def _clicked_again(task: str, profile: Profile, seed: int, variant: str, noise: ClickNoise) -> Demo:
+    """The noisy demo of a clean scene, clicked until it passes the task check (``redo=scene``)."""
+    for click in range(MAX_CLICK_TRIES):
+        demo = record_scripted(task, profile, seed, variant, noise, click)
+        if demo is not None:
+            demo.noise.update(redo="scene", failed_clicks=click)
+            return demo
+    raise DemoError(f"the demonstrator's noisy clicks failed {task}'s scene {seed} {MAX_CLICK_TRIES} times; "
+                    "lower demo_noise_mm / demo_noise_deg, or use redo=seed")
+
+
+def scripted_demos(task: str, profile: Profile, n: int, noise: ClickNoise | None = None,
+                   redo: str = "scene") -> list[Demo]:
     """n clean, varied demos of ``task`` (:func:`scripted_set` without the failed seeds)."""
-    return scripted_set(task, profile, n, noise)[0]
+    return scripted_set(task, profile, n, noise, redo)[0]
 
 
 # ------------------------------------------------------------------------------ clicking
@@ -188,6 +221,7 @@ class DemosArgs:
     demo_noise_mm: float = 0.0   # click noise sigma on grasp and place points, mm (needs set=)
     demo_noise_deg: float = 0.0  # click noise sigma on the gripper angle, degrees (needs set=)
     set: str | None = None    # a named demo set: <out>/sets/<set>/ (default: none, the demos themselves)
+    redo: str = "scene"       # a noisy demo that fails the task check: clicked again on its scene, or seed: next seed
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -216,10 +250,15 @@ def main(argv: list[str] | None = None) -> int:
     if noise.active and pos == ["record"]:
         raise SystemExit("error: demo_noise_mm= and demo_noise_deg= noise the scripted demonstrator; "
                          "a clicked demo has a person's own")
+    try:
+        check_redo(args.redo)
+    except DemoError as e:
+        raise SystemExit(f"error: {e}") from None
     if noise.active and args.set is None:
         name = f"noise-{noise.sigma_mm:g}mm" + (f"-{noise.sigma_deg:g}deg" if noise.sigma_deg != noise.sigma_mm else "")
         raise SystemExit("error: noisy demos go to a named set, never over the default demos; add set=NAME, e.g.: "
-                         + make_command(args.task, profile.name, args.n, name, noise.sigma_mm, noise.sigma_deg))
+                         + make_command(args.task, profile.name, args.n, name, noise.sigma_mm, noise.sigma_deg,
+                                        args.redo))
     base = Path(args.out) if args.out is not None else DEMO_DIR
     if base.exists() and not base.is_dir():
         raise SystemExit(f"error: out={base} is a file; give a folder")
@@ -238,11 +277,12 @@ def main(argv: list[str] | None = None) -> int:
     n = profile.eval.n_demos if args.n is None else args.n
     for task in tqdm(tasks, desc="demos", unit="task", disable=None):   # None: no bar unless stderr is a terminal
         try:
-            demos, failed = scripted_set(task, profile, n, noise)
+            demos, failed = scripted_set(task, profile, n, noise, args.redo)
         except DemoError as e:
             raise SystemExit(f"error: {e}") from None
         for i, demo in enumerate(demos):
-            extra = None if args.set is None else {"set": args.set, **(demo.noise or noise.describe(demo.seed)),
+            rule = {"redo": args.redo} if noise.active else {}   # a noisy set's sidecars name their redo rule
+            extra = None if args.set is None else {"set": args.set, **rule, **(demo.noise or noise.describe(demo.seed)),
                                                    "redos": len(failed), "failed_seeds": failed}
             path = save_demo(demo, demo_path(task, profile.name, i, root), profile, extra,
                              step_clock=args.set is not None)

@@ -52,11 +52,17 @@ def test_sidecar_records_the_seeded_noise_and_the_redos(sets):
     demos = load_demos(TASK, "smoke", 2, sets.noisy, px=prof.world.heightmap_px)
     for side, demo in zip(sidecars(sets.noisy), demos):
         assert (side["set"], side["sigma_mm"], side["sigma_deg"]) == (SET, 5.0, 5.0)
-        assert side["noise_seed"] == [demo.seed, NOISE_STREAM] and side["sha256"] == demo.sha256
+        assert side["sha256"] == demo.sha256
         assert side["redos"] == len(side["failed_seeds"]) and demo.seed not in side["failed_seeds"]
-        assert demo.noise == {k: side[k] for k in ("sigma_mm", "sigma_deg", "noise_seed", "offsets")}
+        assert side["redo"] == "scene" and side["noise_seed"][:2] == [demo.seed, NOISE_STREAM]
+        assert side["noise_seed"][2:] == ([side["failed_clicks"]] if side["failed_clicks"] else [])
+        assert demo.noise == {k: side[k] for k in ("sigma_mm", "sigma_deg", "noise_seed", "offsets", "redo",
+                                                   "failed_clicks")}
         assert len(side["offsets"]) == 6
-    assert any(any(o) for side in sidecars(sets.noisy) for o in side["offsets"])   # the noise moved a click
+    # the noise moved a kept click, or broke a clicking that was then redone (on smoke's 14 mm pixels
+    # row's kept 5 mm demos can be all-zero offsets: the kept demos are the lucky draws)
+    assert any(any(o) for side in sidecars(sets.noisy) for o in side["offsets"]) \
+        or any(side["failed_clicks"] for side in sidecars(sets.noisy))
 
 
 def test_the_noisy_action_is_the_one_executed_and_recorded(sets):
@@ -68,7 +74,8 @@ def test_the_noisy_action_is_the_one_executed_and_recorded(sets):
     with BlockWorld(TASK, prof) as world:
         clean = Oracle(world, demo.variant, demo.seed).act(world.reset(demo.seed, clean=True))
     first = demo.steps[0].action
-    assert first == noise.perturb(clean, noise.rng(demo.seed), prof.world.heightmap_px, prof.world.n_rotations)
+    rng = noise.rng(demo.seed, demo.noise["failed_clicks"])
+    assert first == noise.perturb(clean, rng, prof.world.heightmap_px, prof.world.n_rotations)
     assert demo.noise["offsets"][0][:2] == [first.row - clean.row, first.col - clean.col]
     assert [s.progress_after for s in demo.steps] == [1, 2, 2, 3, 3, 4]   # the task check held on the noisy run
 
@@ -107,36 +114,57 @@ def test_points_round_to_pixels_and_angles_snap_to_the_grid():
         ClickNoise(1, -1)
 
 
-def test_a_demo_the_noise_breaks_is_redone_and_counted(sets):
-    zero = sidecars(sets.zero)
-    clean_seeds, clean_failed = [s["seed"] for s in zero], zero[0]["failed_seeds"]
-
+def _drop_a_place(clean_seed: int):
+    """No noise, but the first clicking of ``clean_seed`` drops its first place in a corner."""
     class DropAPlace(ClickNoise):
-        """No noise, but the first place from the default's first demo seed lands in a corner."""
         seeds: list = []
 
-        def rng(self, scene_seed):
-            self.seeds.append(scene_seed)
-            return super().rng(scene_seed)
+        def rng(self, scene_seed, click=0):
+            self.seeds.append((scene_seed, click))
+            return super().rng(scene_seed, click)
 
         def perturb(self, action, rng, px, n_rotations):
-            if action.primitive == "place" and self.seeds.count(clean_seeds[0]) == 1:
-                self.seeds.append(clean_seeds[0])   # once
+            if action.primitive == "place" and self.seeds.count((clean_seed, 0)) == 1:
+                self.seeds.append((clean_seed, 0))   # once
                 return Action("place", action.rot, 0, 0)
             return action
+    return DropAPlace(1.0)
 
-    demos, failed = scripted_set(TASK, load_profile("smoke"), 2, DropAPlace(1.0))
-    assert [s for s in failed if s < clean_seeds[1]] == sorted(clean_failed + [clean_seeds[0]])   # one redo more
-    assert demos[0].seed == clean_seeds[1] and demos[1].seed > clean_seeds[1]
+
+def test_a_demo_the_noise_breaks_is_clicked_again_on_its_own_scene(sets):
+    """redo=scene (the default): the noiseless set's scenes and variants are kept; only the clicks differ."""
+    zero = sidecars(sets.zero)
+    noise = _drop_a_place(zero[0]["seed"])
+    demos, failed = scripted_set(TASK, load_profile("smoke"), 2, noise)
+    assert [(d.seed, d.variant) for d in demos] == [(s["seed"], s["variant"]) for s in zero]
+    assert failed == zero[0]["failed_seeds"]   # only the seeds the noiseless demonstrator fails on
+    assert [d.noise["failed_clicks"] for d in demos] == [1, 0]
+    assert demos[0].noise["noise_seed"] == [zero[0]["seed"], NOISE_STREAM, 1] and demos[0].noise["redo"] == "scene"
+    assert (zero[0]["seed"], 1) in noise.seeds
     assert all([s.progress_after for s in d.steps] == [1, 2, 2, 3, 3, 4] for d in demos)
 
 
-def test_too_much_noise_is_one_line(monkeypatch, tmp_path):
+def test_redo_seed_redoes_a_broken_demo_from_the_next_seed(sets):
+    """The first rule (the committed demos/sets/noise-* were made with it): a redo moves the scene."""
+    zero = sidecars(sets.zero)
+    clean_seeds, clean_failed = [s["seed"] for s in zero], zero[0]["failed_seeds"]
+    demos, failed = scripted_set(TASK, load_profile("smoke"), 2, _drop_a_place(clean_seeds[0]), redo="seed")
+    assert [s for s in failed if s < clean_seeds[1]] == sorted(clean_failed + [clean_seeds[0]])   # one redo more
+    assert demos[0].seed == clean_seeds[1] and demos[1].seed > clean_seeds[1]
+    assert all("failed_clicks" not in d.noise for d in demos)
+    assert all([s.progress_after for s in d.steps] == [1, 2, 2, 3, 3, 4] for d in demos)
+
+
+@pytest.mark.parametrize("redo, want", [
+    ("seed", "produced only 0 clean demos of row in 1 seeds; lower demo_noise_mm"),
+    ("scene", r"noisy clicks failed row's scene \d+ 1 times; lower demo_noise_mm / demo_noise_deg, or use redo=seed")])
+def test_too_much_noise_is_one_line(monkeypatch, tmp_path, redo, want):
     import ssr.demos
 
-    monkeypatch.setattr(ssr.demos, "MAX_SEED_TRIES", 1)
-    with pytest.raises(SystemExit, match="produced only 0 clean demos of row in 1 seeds; lower demo_noise_mm"):
-        main(["task=row", "n=1", "profile=smoke", "demo_noise_mm=500", "set=wild", f"out={tmp_path}"])
+    monkeypatch.setattr(ssr.demos, "MAX_SEED_TRIES" if redo == "seed" else "MAX_CLICK_TRIES", 1)
+    with pytest.raises(SystemExit, match=want) as e:
+        main(["task=row", "n=1", "profile=smoke", "demo_noise_mm=500", "set=wild", f"redo={redo}", f"out={tmp_path}"])
+    assert "\n" not in str(e.value)
 
 
 @pytest.mark.parametrize("argv, want", [
@@ -147,6 +175,10 @@ def test_too_much_noise_is_one_line(monkeypatch, tmp_path):
     (["demo_noise_mm=-2", "set=x"], "error: demo_noise_mm=-2.0: a noise sigma is a finite number >= 0"),
     (["demo_noise_mm=nan", "set=x"], "error: demo_noise_mm=nan: a noise sigma is a finite number >= 0"),
     (["set=../up"], "error: set='../up': a set name is one plain folder name"),
+    (["demo_noise_mm=5", "set=x", "redo=retry"], "error: redo='retry': valid: scene, seed"),
+    (["task=all", "demo_noise_mm=5", "demo_noise_deg=5", "redo=seed"],
+     "error: noisy demos go to a named set, never over the default demos; add set=NAME, e.g.: "
+     "python -m ssr.demos task=all profile=cpu demo_noise_mm=5 demo_noise_deg=5 set=noise-5mm redo=seed"),
 ])
 def test_bad_noise_requests_are_refused(argv, want, tmp_path):
     with pytest.raises(SystemExit) as e:
@@ -164,6 +196,11 @@ def test_a_missing_set_demo_names_the_command_that_makes_that_set(sets, tmp_path
         load_demos(TASK, "smoke", 2, root)
     with pytest.raises(DemoError, match=r"set=ghost \(add the demo_noise_mm= and demo_noise_deg= it was made with\)"):
         load_demos(TASK, "smoke", 2, demo_set_root("ghost", tmp_path))
+    for side in root.rglob("demo_*.json"):   # a set made before redo= existed: the first rule, redo=seed
+        meta = json.loads(side.read_text())
+        side.write_text(json.dumps({k: v for k, v in meta.items() if k not in ("redo", "failed_clicks")}))
+    with pytest.raises(DemoError, match=f"demo_noise_mm=5 demo_noise_deg=5 set={SET} redo=seed$"):
+        load_demos(TASK, "smoke", 2, root)
 
 
 def test_transporter_trains_on_a_set_beside_the_shipped_checkpoint(sets, tmp_path):

@@ -319,7 +319,7 @@ def test_corrupt_or_unsidecarred_demo_is_one_line(demo_root):
     (["profile=laptop"], "error: unknown profile 'laptop'; valid: cpu, grid48, grid64r16, grid96, paper, smoke"),
     (["n=two"], "error: n='two' is not an integer"),
     (["tsk=row"], "error: unknown option(s) ['tsk']; valid: task=, n=, profile=, seed=, out=, demo_noise_mm=, "
-                  "demo_noise_deg=, set=")])
+                  "demo_noise_deg=, set=, redo=")])
 def test_demos_cli_bad_input_is_one_line(args, want):
     from ssr.demos import main
 

@@ -96,12 +96,14 @@ def sidecar_path(path: str | Path) -> Path:
 
 
 def make_command(task: str, profile_name: str, n: int | None = None, demo_set: str | None = None,
-                 sigma_mm: float = 0.0, sigma_deg: float = 0.0) -> str:
-    """The command that (re)makes a task's scripted demos (of the set ``demo_set``, with its noise)."""
+                 sigma_mm: float = 0.0, sigma_deg: float = 0.0, redo: str = "scene") -> str:
+    """The command that (re)makes a task's scripted demos (of the set ``demo_set``, with its noise
+    and, when it is not the default ``scene``, its redo rule)."""
     noise = "".join(f" {key}={value:g}" for key, value in (("demo_noise_mm", sigma_mm), ("demo_noise_deg", sigma_deg))
                     if value)
+    rule = f" redo={redo}" if noise and redo != "scene" else ""
     return (f"python -m ssr.demos task={task}" + (f" n={n}" if n is not None else "") + f" profile={profile_name}"
-            + noise + (f" set={demo_set}" if demo_set is not None else ""))
+            + noise + (f" set={demo_set}" if demo_set is not None else "") + rule)
 
 
 def set_name(root: str | Path) -> str | None:
@@ -112,7 +114,8 @@ def set_name(root: str | Path) -> str | None:
 
 def remake_command(task: str, profile_name: str, n: int | None, root: str | Path) -> str:
     """:func:`make_command` for the demos under ``root``; for a set, with the noise any of the set's
-    sidecars records (the task's own first), else a note to add it."""
+    sidecars records (the task's own first), else a note to add it, and the redo rule it names (a
+    noisy set's sidecar without one was made by the first rule, ``redo=seed``)."""
     name = set_name(root)
     if name is None:
         return make_command(task, profile_name, n)
@@ -122,9 +125,10 @@ def remake_command(task: str, profile_name: str, n: int | None, root: str | Path
         try:
             meta = json.loads(side.read_text())
             noise = {k: float(meta[k]) for k in ("sigma_mm", "sigma_deg")}
+            redo = str(meta.get("redo", "seed"))
         except (OSError, ValueError, TypeError, KeyError):
             continue
-        return make_command(task, profile_name, n, name, **noise)
+        return make_command(task, profile_name, n, name, **noise, redo=redo)
     return make_command(task, profile_name, n, name) + " (add the demo_noise_mm= and demo_noise_deg= it was made with)"
 
 

@@ -248,17 +248,18 @@ class ClickNoise:
         return self.sigma_mm > 0 or self.sigma_deg > 0
 
     @staticmethod
-    def seed_of(scene_seed: int) -> list[int]:
-        """The noise RNG's seed (numpy SeedSequence entropy) for a demo from ``scene_seed``."""
-        return [int(scene_seed), NOISE_STREAM]
+    def seed_of(scene_seed: int, click: int = 0) -> list[int]:
+        """The noise RNG's seed (numpy SeedSequence entropy) for a demo from ``scene_seed``: its
+        first clicking ``[scene, 11]``, the k-th redo of the same scene (``redo=scene``) ``[scene, 11, k]``."""
+        return [int(scene_seed), NOISE_STREAM] + ([int(click)] if click else [])
 
-    def rng(self, scene_seed: int) -> np.random.Generator:
-        return np.random.default_rng(self.seed_of(scene_seed))
+    def rng(self, scene_seed: int, click: int = 0) -> np.random.Generator:
+        return np.random.default_rng(self.seed_of(scene_seed, click))
 
-    def describe(self, scene_seed: int) -> dict:
+    def describe(self, scene_seed: int, click: int = 0) -> dict:
         """What a demo's sidecar and record say about its noise."""
         return {"sigma_mm": float(self.sigma_mm), "sigma_deg": float(self.sigma_deg),
-                "noise_seed": self.seed_of(scene_seed)}
+                "noise_seed": self.seed_of(scene_seed, click)}
 
     def perturb(self, action: Action, rng: np.random.Generator, px: int, n_rotations: int) -> Action:
         """``action`` clicked with noise: (row, col) moved by N(0, sigma_mm) converted to pixels of a

@@ -311,9 +311,10 @@ def _step_row(r: StepResult) -> str:
 
 
 def _floor_line(w: Waterfall, manifest: Manifest) -> str:
-    """The noise floor of each base run the method's steps use."""
+    """The noise floor of each base run the method's measured steps use (a step not measured for
+    this method, e.g. one only SSR-CCD ran, names no floor here)."""
     parts = []
-    for base in sorted({r.step.base for r in w.steps if r.step.base}):
+    for base in sorted({r.step.base for r in w.steps if r.step.base and r.status == MEASURED}):
         rerun = manifest.null.get(base)
         got = next((r for r in w.steps if r.step.base == base and r.null_discordant is not None),
                    None)
@@ -324,7 +325,7 @@ def _floor_line(w: Waterfall, manifest: Manifest) -> str:
         else:
             parts.append(f"{base} run again ({rerun}): {got.null_discordant} discordant pairs of "
                          f"{got.null_pairs}")
-    line = "Noise floor: " + ("; ".join(parts) or "no step has runs") + "."
+    line = "Noise floor: " + ("; ".join(parts) or "no step is measured") + "."
     shaken = {x.name: x for r in w.steps for x in r.perturbations}
     if shaken:
         line += " Perturbation floor: " + "; ".join(

@@ -110,6 +110,9 @@ def test_markdown_lists_every_step_and_the_noise_floor(tmp_path) -> None:
     _index(tmp_path / "rerun", [t < 9 for t in range(20)])
     md = W.markdown(W.build(man, {"ssr_ccd": (0.60, 3)}), man)
     assert "| 1 of 20 |" in md and "Noise floor: default run again (rerun): 1 discordant pairs of 20." in md
+    # a method none of whose steps is measured names no base's floor (only SSR-CCD ran "default")
+    md = W.markdown(W.build(man, {"ssr_ccd": (0.60, 3), "ssr_l2cd": (0.40, 3)}), man)
+    assert md.count("Noise floor: default run again") == 1 and "Noise floor: no step is measured." in md
 
 
 def test_perturbation_runs_stand_beside_each_step(tmp_path) -> None:

@@ -202,6 +202,22 @@ def sidecars(root: Path, profile: str) -> dict[str, Checkpoint]:
     return out
 
 
+def checkpoint_folder(root: Path, profile: str, provs: Sequence[dict]) -> str:
+    """The folder under ``root`` that holds the checkpoints ``profile``'s trials used: the profile's
+    own (``ssr.core.config.checkpoint_folder_of``), or its name's folder (where a profile's models were
+    before its yaml pointed elsewhere, e.g. results/cpu's v2 policies in checkpoints/cpu), whichever
+    holds a checkpoint whose sha256 a record names; the profile's own when no record says."""
+    from ssr.core.config import checkpoint_folder_of
+
+    named = {sha for p in provs if p.get("profile", profile) == profile
+             for sha in (p["provenance"].get("checkpoints") or {}).values() if isinstance(sha, str)}
+    candidates = list(dict.fromkeys([checkpoint_folder_of(profile), profile]))
+    for folder in candidates:
+        if named & {ck.sha256 for ck in sidecars(root, folder).values()}:
+            return folder
+    return candidates[0]
+
+
 def uses(method: str, fold: str, seed: int, side: dict) -> bool:
     """Whether the built-in ``method`` loads the checkpoint of ``side`` (its sidecar) on ``fold``
     with policy seed ``seed``: spot_q the fold's SPOT-Q policy, ssr_ccd / ssr_l2cd the three other
@@ -227,7 +243,8 @@ def used_checkpoints(trials: pd.DataFrame, root: Path, provs: Sequence[dict]
     from ssr.core.provenance import sha256_file
 
     problems: list[str] = []
-    by_profile = {p: sidecars(root, p) for p in sorted(set(trials["profile"].astype(str)))}
+    by_profile = {p: sidecars(root, checkpoint_folder(root, p, provs))
+                  for p in sorted(set(trials["profile"].astype(str)))}
     used: dict[tuple[str, str], Checkpoint] = {}
     cells = trials[["profile", "method", "fold", "policy_seed"]].drop_duplicates()
     for profile, method, fold, seed in cells.itertuples(index=False):

@@ -23,8 +23,8 @@ trial_reward_bases: [stack] # these base policies get the SPOT trial reward over
 train: all                  # all: trunks + head (the original); head: head + final layer, trunks frozen
 masked_zero_term: true      # the SPOT-Q trainer's extra Huber(Q(argmax), 0) when the argmax is masked
 # Files:
-checkpoint_dir: checkpoints # base policies: <checkpoint_dir>/<profile>/spotq-<base>-s<seed>.pt
-out: null                   # fine-tuned models go to <out>/<profile>/ (default: checkpoint_dir)
+checkpoint_dir: checkpoints # base policies: <checkpoint_dir>/<folder>/spotq-<base>-s<seed>.pt (folder: profile.checkpoints or its name)
+out: null                   # fine-tuned models go to <out>/<folder>/ (default: checkpoint_dir)
 demo_dir: demos             # <demo_dir>/<profile>/<fold>/demo_<i>.mcap (profile.eval.n_demos of them)
 device: cpu
 threads: 0                  # torch threads per job; 0 = cores / parallel jobs

@@ -426,3 +426,20 @@ def test_the_committed_results_cpu(tmp_path) -> None:
     if (REPO / "checkpoints/cpu/spotq-row-s0.curve.png").is_file():
         assert (out / "curves/cpu/spotq-row-s0.curve.png").is_file()
     assert_portable(page, out)
+
+
+def test_the_checkpoint_folder_is_the_one_the_records_name(tmp_path) -> None:
+    """A profile whose yaml points its models elsewhere (cpu: retrain/cpu) still finds the models of
+    results made before the pointer (checkpoints/cpu), by the sha256s the records name."""
+    from analysis.report_provenance import checkpoint_folder
+    from ssr.core.config import checkpoint_folder_of
+
+    now = checkpoint_folder_of("cpu")
+    assert now != "cpu"
+    for folder, sha in (("cpu", "a" * 64), (now, "b" * 64)):
+        (tmp_path / folder).mkdir(parents=True)
+        (tmp_path / folder / "spotq-row-s0.json").write_text(json.dumps({"sha256": sha, "kind": "spotq"}))
+    prov = lambda sha: [{"profile": "cpu", "provenance": {"checkpoints": {"spotq-row": sha}}}]  # noqa: E731
+    assert checkpoint_folder(tmp_path, "cpu", prov("a" * 64)) == "cpu"
+    assert checkpoint_folder(tmp_path, "cpu", prov("b" * 64)) == now
+    assert checkpoint_folder(tmp_path, "cpu", []) == now == checkpoint_folder(tmp_path, "cpu", prov("c" * 64))

@@ -81,6 +81,49 @@ def test_a_collapse_fires_the_rule_within_1000_actions(before, after):
         assert fired and 8000 < fired[0] <= 9000, (seed, fired[:3])
 
 
+def test_a_collapse_into_long_trials_fires_through_the_last_trials():
+    """Trials of ~80 actions (5-7 a window): the trial rate reaches back to the last MIN_EVENTS
+    trials, so a fall from 0.9 to 0.1 (unstack seed 2's 100-action loops) still fires."""
+    for seed in range(3):
+        w = DeclineWatch()
+        fired = _run(w, lambda a: 0.9 if a <= 8000 else 0.1, n_actions=14000, trial_len=80, seed=seed)
+        assert fired and 8000 < fired[0] <= 10000, (seed, fired[:3])
+
+
+def test_the_trial_rate_reaches_back_only_when_the_window_is_short_of_trials():
+    w = DeclineWatch()
+    for k in range(rl.MIN_EVENTS):                       # 10 trials, 100 actions each: 5 a window
+        w.record("trial", k % 2 == 0, 100 * (k + 1))
+    assert w.counts()["trial"][1] < rl.MIN_EVENTS and w.current()["trial"] == (5, rl.MIN_EVENTS)
+    w.record("trial", True, 1001)
+    assert w.current()["trial"] == (5, rl.MIN_EVENTS)     # the newest 10: one success out, one in
+    for a in range(1002, 1002 + rl.MIN_EVENTS):          # many short trials: the action window rules
+        w.record("trial", False, a)
+    assert w.current()["trial"] == (3, 16)                 # 700, 900 and 1001 of the 16 since 511
+    w2 = DeclineWatch()
+    w2.load_state_dict(json.loads(json.dumps(w.state_dict())))
+    assert w2.current() == w.current() and list(w2.recent_trials) == list(w.recent_trials)
+    old = {k: v for k, v in w.state_dict().items() if k != "recent_trials"}   # a state from before it
+    w3 = DeclineWatch()
+    w3.load_state_dict(old)
+    assert list(w3.recent_trials) == list(w.recent_trials)
+    w.after_reload(3000)
+    assert not w.recent_trials and w.current() == {}
+
+
+def test_reload_replay_names_the_first_firing(tmp_path, capsys):
+    from analysis import reload_replay
+
+    curve = tmp_path / "spotq-unstack-s9.curve.csv"
+    rows = [("actions", "success")] + [(80 * (t + 1), int(t < 100 or t % 10 == 0)) for t in range(175)]
+    curve.write_text("".join(f"{a},{s}\n" for a, s in rows))
+    fired = reload_replay.first_firing(curve)
+    assert fired is not None and 8000 < fired <= 10000
+    assert reload_replay.main([str(curve)]) == 0 and f"| {curve.name} | {fired:,} |" in capsys.readouterr().out
+    (tmp_path / "bad.csv").write_text("a,b\n1,2\n")
+    assert reload_replay.main([str(tmp_path / "bad.csv")]) == 2 and "not a learning curve" in capsys.readouterr().err
+
+
 def test_watch_needs_a_full_window_enough_events_and_the_first_1000_actions():
     w = DeclineWatch()
     for a in range(1, rl.WINDOW_ACTIONS):

@@ -12,6 +12,16 @@ success = successful / all grasps (places) in it. A rate counts once the window 
 its kind. A reload empties the window, so the rule is judged again only on actions taken after it,
 never on the collapse that caused it.
 
+**Project choice: the trial rate's window reaches back to the last ``MIN_EVENTS`` trials** when
+fewer than that ended in the last ``WINDOW_ACTIONS`` actions (since the start or the last reload).
+Without it the rule is blind to a collapse into long trials: unstack seed 2 (2026-12-25) fell from
+0.8-1.0 trial success to 0.15-0.3 in 100-action loops at 7-10k actions, with 5-7 trials a window,
+and the rule first fired at 17,267. Replayed on the twelve retrained cpu curves, the rule without
+this reach fires first exactly where the trainings did (unstack s2 17,267, vertical square s2
+15,322, no other); with it, unstack s2 fires at 7,961, unstack s1 at 17,083 (after its shipped 8k
+snapshot was validated) and the others as before (``python analysis/reload_replay.py``). Only
+the trial rate reaches back: grasps and places come several to a trial.
+
 **Project choice: the rule is judged on 95% Wilson bounds**, ``best`` = the best lower bound any
 window reached and ``current`` = the upper bound of the current window. On point rates, ``best`` is
 the maximum of many noisy windows, and a process that does not change at all fires the rule almost
@@ -59,6 +69,7 @@ class DeclineWatch:
     best: dict = field(default_factory=dict)          # kind -> best Wilson lower bound of a window
     new_best_trial: bool = False
     _tally: dict = field(default_factory=dict)        # kind -> [successes, events] of ``events``
+    recent_trials: deque = field(default_factory=lambda: deque(maxlen=MIN_EVENTS))  # their successes, newest last
 
     def counts(self) -> dict[str, tuple[int, int]]:
         """kind -> (successes, events) in the current window, full or not."""
@@ -78,7 +89,10 @@ class DeclineWatch:
         the start or the last reload and holds ``MIN_EVENTS`` events of the kind."""
         if self.latest - self.since < WINDOW_ACTIONS:
             return {}
-        return {k: c for k, c in self.counts().items() if c[1] >= MIN_EVENTS}
+        counts = self.counts()
+        if counts.get("trial", (0, 0))[1] < MIN_EVENTS and len(self.recent_trials) == MIN_EVENTS:
+            counts["trial"] = (sum(self.recent_trials), MIN_EVENTS)   # long trials: the last MIN_EVENTS
+        return {k: c for k, c in counts.items() if c[1] >= MIN_EVENTS}
 
     def record(self, kind: str, success: bool, action: int) -> None:
         if kind not in SCALES:
@@ -86,6 +100,8 @@ class DeclineWatch:
         self.latest = int(action)
         self.events.append((self.latest, kind, bool(success)))
         self._count(kind, bool(success), +1)
+        if kind == "trial":
+            self.recent_trials.append(bool(success))
         while self.events and self.events[0][0] <= self.latest - WINDOW_ACTIONS:
             _, old_kind, old_success = self.events.popleft()
             self._count(old_kind, old_success, -1)
@@ -107,11 +123,12 @@ class DeclineWatch:
     def after_reload(self, actions: int) -> None:
         self.events.clear()
         self._tally.clear()
+        self.recent_trials.clear()
         self.since = self.latest = int(actions)
 
     def state_dict(self) -> dict:
         return {"events": [list(e) for e in self.events], "since": self.since, "latest": self.latest,
-                "best": dict(self.best)}
+                "best": dict(self.best), "recent_trials": list(self.recent_trials)}
 
     def load_state_dict(self, state: dict) -> None:
         """Restore a ``state_dict``; a state from the earlier 20-trial rule (no "events") starts
@@ -123,3 +140,6 @@ class DeclineWatch:
         self.latest = int(state.get("latest", 0))
         self.since = int(state.get("since", self.latest))
         self.best = {k: float(v) for k, v in state.get("best", {}).items()} if "events" in state else {}
+        # a state from before the reach back: the trials its window still holds
+        recent = state.get("recent_trials", [ok for _, kind, ok in self.events if kind == "trial"])
+        self.recent_trials = deque((bool(x) for x in recent), maxlen=MIN_EVENTS)

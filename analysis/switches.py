@@ -60,6 +60,16 @@ def null_line(effect: dict, name: str) -> str:
             f"p = {p:.3g}) with nothing switched: the noise floor of every row above")
 
 
+def _trials(path: str, method: str) -> pd.DataFrame | None:
+    """The sweep folder's trials, or None (after one error line) when it holds none of ``method``."""
+    trials = load_trials([path])
+    if trials.empty or "method" not in trials.columns or not (trials["method"] == method).any():
+        print(f"error: {path} holds no {method} trials; give a sweep folder (its index.jsonl) that ran "
+              f"method={method}, or another --method", file=sys.stderr)
+        return None
+    return trials
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("base")
@@ -68,10 +78,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--null", metavar="NULL_RUNS", help="the base sweep run again (nothing "
                     "switched): its discordant pairs are shown beside each switch's")
     args = ap.parse_args(argv)
-    base = load_trials([args.base])
+    loaded = {d: _trials(d, args.method) for d in dict.fromkeys([args.base, *args.switched, *([args.null] if args.null
+                                                                                           else [])])}
+    if any(t is None for t in loaded.values()):
+        return 2
+    base = loaded[args.base]
     null = None
     if args.null is not None:
-        null = paired_effect(base, load_trials([args.null]), args.method)
+        null = paired_effect(base, loaded[args.null], args.method)
         if null["pairs"] == 0:
             print(f"error: --null {args.null} has no {args.method} trial on a scene of {args.base}; "
                   "pass a rerun of the base sweep", file=sys.stderr)
@@ -80,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| switch | " + " | ".join(TASKS) + " | pairs | McNemar p (pooled)" + extra)
     print("|---|" + "---|" * (len(TASKS) + 2 + (null is not None)))
     for d in args.switched:
-        eff = paired_effect(base, load_trials([d]), args.method)
+        eff = paired_effect(base, loaded[d], args.method)
         cells = [f"{eff['tasks'][t][1]} -> {eff['tasks'][t][2]} of {eff['tasks'][t][0]}" if t in eff["tasks"]
                  else "-" for t in TASKS]
         b01, b10, p = eff["mcnemar"]

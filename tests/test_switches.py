@@ -51,3 +51,15 @@ def test_null_run_column_and_line(tmp_path, capsys):
     (other / "index.jsonl").write_text((other / "index.jsonl").read_text().replace('"cpu"', '"smoke"'))
     assert switches.main([str(base), str(switch), "--null", str(other)]) == 2
     assert "has no ssr_ccd trial on a scene" in capsys.readouterr().err
+
+
+def test_a_folder_without_the_method_s_trials_is_one_line(tmp_path, capsys):
+    """A missing base (a switch folder not committed or not run yet) or another method's folder:
+    one error line and exit 2, never a traceback or an empty table."""
+    from analysis import switches
+    base = _write(tmp_path / "base", [True, False])
+    for argv in ([str(tmp_path / "nowhere"), str(base)], [str(base), str(tmp_path / "nowhere")],
+                 [str(base), str(base), "--method", "spot_q"]):
+        assert switches.main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err[-1].startswith("error: ") and "holds no" in err[-1] and not capsys.readouterr().out

@@ -112,7 +112,7 @@ def test_the_trial_rate_reaches_back_only_when_the_window_is_short_of_trials():
 
 
 def test_reload_replay_names_the_first_firing(tmp_path, capsys):
-    from analysis import reload_replay
+    from ssr.bench import reload_replay
 
     curve = tmp_path / "spotq-unstack-s9.curve.csv"
     rows = [("actions", "success")] + [(80 * (t + 1), int(t < 100 or t % 10 == 0)) for t in range(175)]

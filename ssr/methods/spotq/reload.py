@@ -19,7 +19,7 @@ Without it the rule is blind to a collapse into long trials: unstack seed 2 (202
 and the rule first fired at 17,267. Replayed on the twelve retrained cpu curves, the rule without
 this reach fires first exactly where the trainings did (unstack s2 17,267, vertical square s2
 15,322, no other); with it, unstack s2 fires at 7,961, unstack s1 at 17,083 (after its shipped 8k
-snapshot was validated) and the others as before (``python analysis/reload_replay.py``). Only
+snapshot was validated) and the others as before (``python -m ssr.bench.reload_replay``). Only
 the trial rate reaches back: grasps and places come several to a trial.
 
 **Project choice: the rule is judged on 95% Wilson bounds**, ``best`` = the best lower bound any

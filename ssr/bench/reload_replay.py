@@ -1,6 +1,6 @@
 """Where would the reload rule first fire on a training's learning curve? (issue 20)
 
-    python analysis/reload_replay.py [CURVE.csv ...]   # default: checkpoints/retrain/cpu/spotq-*-s*.curve.csv
+    python -m ssr.bench.reload_replay [CURVE.csv ...]   # default: checkpoints/retrain/cpu/spotq-*-s*.curve.csv
 
 Feeds each curve's trial ends (``actions``, ``success``) to ``ssr.methods.spotq.reload.DeclineWatch``
 as the trainer does and prints the action count of the rule's first firing, or ``-``. Only the
@@ -15,11 +15,8 @@ import csv
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from ssr.methods.spotq.reload import DeclineWatch  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
+from ssr.core.provenance import REPO
+from ssr.methods.spotq.reload import DeclineWatch
 
 
 def first_firing(curve: Path) -> int | None:

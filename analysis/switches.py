@@ -78,8 +78,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--null", metavar="NULL_RUNS", help="the base sweep run again (nothing "
                     "switched): its discordant pairs are shown beside each switch's")
     args = ap.parse_args(argv)
-    loaded = {d: _trials(d, args.method) for d in dict.fromkeys([args.base, *args.switched, *([args.null] if args.null
-                                                                                           else [])])}
+    folders = [args.base, *args.switched] + ([args.null] if args.null is not None else [])
+    loaded = {d: _trials(d, args.method) for d in dict.fromkeys(folders)}   # each folder read once
     if any(t is None for t in loaded.values()):
         return 2
     base = loaded[args.base]
